@@ -1,0 +1,35 @@
+# Every target installs into .venv on first use, and again when pyproject.toml changes.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+JOBS   ?= 2
+SUBMISSIONS ?= submissions
+
+.PHONY: course test lab release grade bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e .
+	touch $@
+
+course: $(STAMP)
+	$(BIN)/dpg-course course --out build/course
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -n $(JOBS) --nbmake --nbmake-timeout=300 tests course/masters
+
+lab: $(STAMP)
+	$(BIN)/jupyter lab notebooks
+
+release: $(STAMP)
+	$(BIN)/dpg-course release
+
+grade: $(STAMP)
+	$(BIN)/dpg-course grade $(SUBMISSIONS) --jobs $(JOBS)
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench.py
+
+clean:
+	rm -rf build

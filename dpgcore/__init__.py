@@ -1,0 +1,16 @@
+"""dpgcore: the library behind the deterministic-policy-gradient course.
+
+Theory modules (``gradcheck``, ``tabular``, ``lqr``, ``noise``,
+``overestimation``) compute in float64, so importing dpgcore turns on JAX's
+global x64 switch; the deep-RL package ``dpgcore.rl`` creates its arrays as
+float32 explicitly.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from dpgcore import gradcheck  # noqa: E402
+
+__all__ = ["gradcheck"]
+__version__ = "0.1.0"

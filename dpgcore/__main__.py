@@ -1,0 +1,5 @@
+"""``python -m dpgcore ...`` is ``dpg-course ...``."""
+
+from dpgcore.cli import main
+
+raise SystemExit(main())

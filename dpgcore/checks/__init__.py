@@ -1,0 +1,21 @@
+"""Exercise checks: one function per exercise, in the style of Gymnasium's ``check_env``.
+
+Each check calls the student's function on the notebook's problem and on fresh
+random inputs, prints one line when it is right, and raises ``AssertionError``
+naming the exercise, the quantity, the worst element and the likeliest cause
+when it is not. The helpers ``call``, ``compare`` and ``passed`` are what
+every check is built from.
+"""
+
+from dpgcore.checks._base import call, compare, fail, passed
+from dpgcore.checks.autodiff import central_difference, quadratic_form_gradient, softmax_transition_jacobian
+
+__all__ = [
+    "call",
+    "compare",
+    "fail",
+    "passed",
+    "central_difference",
+    "quadratic_form_gradient",
+    "softmax_transition_jacobian",
+]

@@ -1,0 +1,92 @@
+"""The ``dpg-course`` command: release, grade, course (and train, with dpgcore.rl)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _release(args) -> int:
+    from dpgcore import release
+
+    if args.check:
+        problems = release.check_release(args.masters, args.out)
+        for line in problems:
+            print(line, file=sys.stderr)
+        if problems:
+            return 1
+        print(f"{args.out} is what {args.masters} releases.")
+        return 0
+    for path in release.release_all(args.masters, args.out):
+        print(f"wrote {path}")
+    return 0
+
+
+def _grade(args) -> int:
+    from dpgcore import grading
+
+    rows = grading.grade(args.submissions, args.masters, jobs=args.jobs, timeout=args.timeout)
+    grading.write_csv(rows, args.csv)
+    print(grading.format_table(rows))
+    print(f"wrote {args.csv}")
+    return 0
+
+
+def _course(args) -> int:
+    from dpgcore import course
+
+    results = course.build(args.masters, args.out, jobs=args.jobs)
+    for r in results:
+        status = "ok" if r.ok else f"FAILED ({r.error})"
+        print(f"{r.name:45s} {r.seconds:7.1f} s  {status}")
+    print(f"wrote {len(results)} HTML pages to {args.out}/")
+    return 0 if all(r.ok for r in results) else 1
+
+
+def _train(args) -> int:
+    from dpgcore.rl import cli_train
+
+    return cli_train(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dpg-course", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("release", help="write notebooks/ from course/masters/")
+    p.add_argument("--masters", default="course/masters")
+    p.add_argument("--out", default="notebooks")
+    p.add_argument("--check", action="store_true", help="exit 1 if notebooks/ is not what the masters release")
+    p.set_defaults(func=_release)
+
+    p = sub.add_parser("grade", help="grade submitted notebooks with nbmake")
+    p.add_argument("submissions", help="folder of submissions: one sub-folder per student, or notebooks")
+    p.add_argument("--masters", default="course/masters")
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--timeout", type=int, default=300, help="seconds per cell")
+    p.add_argument("--csv", default="grades.csv")
+    p.set_defaults(func=_grade)
+
+    p = sub.add_parser("course", help="execute every master into build/course (ipynb + HTML)")
+    p.add_argument("--masters", default="course/masters")
+    p.add_argument("--out", default="build/course")
+    p.add_argument("--jobs", type=int, default=2)
+    p.set_defaults(func=_course)
+
+    p = sub.add_parser("train", help="train one agent on a pendulum and save its record")
+    p.add_argument("--algo", choices=["ddpg", "td3"], default="td3")
+    p.add_argument("--env", default="InvertedPendulum-v5")
+    p.add_argument("--steps", type=int, default=25_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="JSON record (default: runs/ALGO-ENV-SEED.json)")
+    p.set_defaults(func=_train)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as err:  # bad input: one line, no traceback
+        print(f"dpg-course {args.command}: {err}", file=sys.stderr)
+        return 2

@@ -1,0 +1,53 @@
+"""Build the course: execute every master notebook, write it and its HTML page.
+
+``make course`` calls :func:`build`; the result lands in ``build/course/``
+(one executed ``.ipynb`` and one ``.html`` per master), which is not committed.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import NamedTuple
+
+import nbformat
+
+__all__ = ["BuiltNotebook", "execute_notebook", "build"]
+
+
+class BuiltNotebook(NamedTuple):
+    name: str
+    ok: bool
+    seconds: float
+    error: str
+
+
+def execute_notebook(path, out_dir, timeout: int = 600) -> BuiltNotebook:
+    """Execute one notebook (cwd: its folder) and write ``NAME.ipynb`` and ``NAME.html`` to ``out_dir``."""
+    from nbclient import NotebookClient
+    from nbconvert import HTMLExporter
+
+    path, out_dir = Path(path), Path(out_dir)
+    nb = nbformat.read(path, as_version=4)
+    start = time.perf_counter()
+    error = ""
+    try:
+        NotebookClient(nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
+    except Exception as err:  # keep the partial notebook: its HTML shows where it stopped
+        error = f"{type(err).__name__}: {str(err).strip().splitlines()[-1] if str(err).strip() else ''}"
+    seconds = time.perf_counter() - start
+    out_dir.mkdir(parents=True, exist_ok=True)
+    nbformat.write(nb, out_dir / path.name)
+    html, _ = HTMLExporter().from_notebook_node(nb)
+    (out_dir / path.with_suffix(".html").name).write_text(html, encoding="utf-8")
+    return BuiltNotebook(path.name, not error, seconds, error)
+
+
+def build(masters="course/masters", out="build/course", jobs: int = 2) -> list[BuiltNotebook]:
+    """Execute every master in ``masters`` (``jobs`` at a time) into ``out``."""
+    paths = sorted(Path(masters).glob("*.ipynb"))
+    if not paths:
+        raise ValueError(f"no master notebooks in {masters}; run from the repository root or pass --masters")
+    with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
+        return list(pool.map(execute_notebook, paths, [out] * len(paths)))

@@ -1,0 +1,49 @@
+"""Every released notebook fails at its exercises, each check on its own.
+
+The masters themselves run under nbmake (``make test`` passes course/masters
+to pytest --nbmake), which proves every check passes on the solutions.
+"""
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+from dpgcore import release
+
+from conftest import NOTEBOOKS
+
+STUDENT_NOTEBOOKS = sorted(NOTEBOOKS.glob("*.ipynb"))
+
+
+def _errors(nb):
+    """(cell, error output) for every code cell that raised."""
+    found = []
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            for out in cell.get("outputs", []):
+                if out.get("output_type") == "error":
+                    found.append((cell, out))
+    return found
+
+
+@pytest.mark.parametrize("path", STUDENT_NOTEBOOKS, ids=lambda p: p.name)
+def test_released_notebook_fails_at_its_exercises_and_every_check_fails(path):
+    nb = nbformat.read(path, as_version=4)
+    NotebookClient(nb, timeout=300, kernel_name="python3", allow_errors=True,
+                   resources={"metadata": {"path": str(path.parent)}}).execute()
+    errors = _errors(nb)
+    assert errors, f"{path.name}: the unsolved notebook ran without an error"
+    first_cell, first = errors[0]
+    assert first["ename"] in ("NotImplementedError", "AssertionError") and "Exercise" in first["evalue"], (
+        f"{path.name}: the first error is {first['ename']}: {first['evalue']} in cell {first_cell.id}, not at an exercise"
+    )
+    failed_checks = {c.id: out for c, out in errors if "check" in c.metadata.get("tags", [])}
+    for cell in nb.cells:
+        if "check" not in cell.metadata.get("tags", []):
+            continue
+        label = release.check_cell_exercise(cell.source)
+        assert cell.id in failed_checks, f"{path.name}: the check of Exercise {label} passed on the unsolved notebook"
+        out = failed_checks[cell.id]
+        assert out["ename"] == "AssertionError" and f"Exercise {label}" in out["evalue"], (
+            f"{path.name}: the check of Exercise {label} failed with {out['ename']}: {out['evalue']}"
+        )
