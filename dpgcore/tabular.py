@@ -57,6 +57,8 @@ __all__ = [
     "offpolicy_objective",
     "OffPolicyGradients",
     "offpolicy_gradients",
+    "CompatibleCritic",
+    "compatible_critic",
     "gradient_ascent",
     "QuadraticCritic",
     "ActorCriticConfig",
@@ -77,6 +79,8 @@ class FiniteMDP:
       reward: ``reward(s, a) -> scalar``, jax-differentiable in ``a`` (``s`` an int).
       transition: ``transition(s, a) -> (n,)`` next-state probabilities,
         jax-differentiable in ``a``.
+      params: optional dict of the arrays behind ``reward`` and ``transition``
+        (``random_mdp`` fills it, so a derivation can use the closed forms).
 
     Hashed by identity, so it can be a static argument of ``jax.jit``.
     """
@@ -87,6 +91,7 @@ class FiniteMDP:
     mu0: np.ndarray
     reward: Callable
     transition: Callable
+    params: dict | None = None
 
     def __post_init__(self):
         if not (isinstance(self.n_states, (int, np.integer)) and self.n_states >= 1):
@@ -119,7 +124,9 @@ def random_mdp(seed: int = 0, n_states: int = 5, action_dim: int = 2, gamma: flo
 
     with ``H_s`` diagonal in [0.5, 2], ``c_s`` and ``z_s`` standard normal,
     ``W_s`` normal with standard deviation ``coupling`` (how strongly the action
-    steers the next state), ``mu0`` drawn from a flat Dirichlet.
+    steers the next state), ``mu0`` drawn from a flat Dirichlet. ``mdp.params``
+    holds ``base (n,)``, ``target (n, m)``, ``curvature (n, m)`` (the diagonal of
+    ``H_s``), ``W (n, n, m)`` and ``z (n, n)`` as numpy arrays.
 
     Args:
       seed: numpy Generator seed; the same seed gives the same MDP.
@@ -141,7 +148,8 @@ def random_mdp(seed: int = 0, n_states: int = 5, action_dim: int = 2, gamma: flo
     def transition(s, a):
         return jax.nn.softmax(W[s] @ a + z[s])
 
-    return FiniteMDP(n_states, action_dim, gamma, mu0, reward, transition)
+    params = {k: np.asarray(v) for k, v in dict(base=base, target=target, curvature=curvature, W=W, z=z).items()}
+    return FiniteMDP(n_states, action_dim, gamma, mu0, reward, transition, params)
 
 
 # ---------------------------------------------------------------- validation
@@ -262,7 +270,11 @@ def action_value(mdp: FiniteMDP, actions, s: int, a) -> Array:
 
     Differentiable in ``a`` (and in ``actions`` through :math:`V^\mu`).
     """
-    actions = _check_actions(mdp, actions)
+    return _action_value(mdp, _check_actions(mdp, actions), s, jnp.asarray(a, dtype=jnp.float64))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _action_value(mdp: FiniteMDP, actions: Array, s, a: Array) -> Array:
     P, r = _P_r(mdp, actions)
     V = jnp.linalg.solve(jnp.eye(mdp.n_states) - mdp.gamma * P, r)
     return mdp.reward(s, a) + mdp.gamma * mdp.transition(s, a) @ V
@@ -296,7 +308,11 @@ def state_visitation(mdp: FiniteMDP, actions) -> Array:
 
 def objective(mdp: FiniteMDP, actions) -> Array:
     r"""Scalar :math:`J(\mu) = \sum_s \mu_0(s) V^\mu(s) = \mathbb{E}\sum_t \gamma^t r_t`; differentiable in ``actions``."""
-    actions = _check_actions(mdp, actions)
+    return _objective(mdp, _check_actions(mdp, actions))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _objective(mdp: FiniteMDP, actions: Array) -> Array:
     P, r = _P_r(mdp, actions)
     return jnp.asarray(mdp.mu0) @ jnp.linalg.solve(jnp.eye(mdp.n_states) - mdp.gamma * P, r)
 
@@ -367,13 +383,27 @@ def policy_dpg_gradient(mdp: FiniteMDP, policy: Callable, theta) -> Array:
 
 def finite_horizon_objective(mdp: FiniteMDP, actions, horizon: int) -> Array:
     r""":math:`J_H = \mathbb{E}\sum_{t=0}^{H-1} \gamma^t r(s_t, \mu(s_t))`; differentiable in ``actions``."""
-    actions = _check_actions(mdp, actions)
+    return _finite_horizon_objective(mdp, _check_actions(mdp, actions), int(horizon))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 2))
+def _finite_horizon_objective(mdp: FiniteMDP, actions: Array, horizon: int) -> Array:
     P, r = _P_r(mdp, actions)
     total, dist = 0.0, jnp.asarray(mdp.mu0)
     for t in range(horizon):
         total = total + mdp.gamma**t * dist @ r
         dist = dist @ P
     return total
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _model_scores(mdp: FiniteMDP, actions: Array):
+    states = jnp.arange(mdp.n_states)
+    P, r = _P_r(mdp, actions)
+    # score[s, s'] = grad_a log P(s' | s, a) at a = mu(s): (n, n, m)
+    score = jax.vmap(jax.jacobian(lambda s, a: jnp.log(mdp.transition(s, a)), argnums=1))(states, actions)
+    dr = jax.vmap(jax.grad(mdp.reward, argnums=1))(states, actions)
+    return P, r, score, dr
 
 
 def trajectory_likelihood_ratio_gradient(mdp: FiniteMDP, actions, horizon: int) -> Array:
@@ -402,12 +432,7 @@ def trajectory_likelihood_ratio_gradient(mdp: FiniteMDP, actions, horizon: int) 
             f"horizon must be >= 1 with n_states ** horizon <= 200000 trajectories, got {n} ** {horizon}; "
             "use a smaller horizon or MDP"
         )
-    states = jnp.arange(n)
-    P, r = _P_r(mdp, actions)
-    # score[s, s'] = grad_a log P(s' | s, a) at a = mu(s): (n, n, m)
-    score = jax.vmap(jax.jacobian(lambda s, a: jnp.log(mdp.transition(s, a)), argnums=1))(states, actions)
-    dr = jax.vmap(jax.grad(mdp.reward, argnums=1))(states, actions)
-    P, r, score, dr = (np.asarray(x) for x in (P, r, score, dr))
+    P, r, score, dr = (np.asarray(x) for x in _model_scores(mdp, actions))
     paths = np.array(list(itertools.product(range(n), repeat=horizon)))  # (N, H)
     prob = mdp.mu0[paths[:, 0]] * np.prod(P[paths[:, :-1], paths[:, 1:]], axis=1) if horizon > 1 else mdp.mu0[paths[:, 0]]
     discounts = mdp.gamma ** np.arange(horizon)
@@ -476,7 +501,11 @@ def gaussian_objective(mdp: FiniteMDP, actions, sigma, n_points: int = 20) -> Ar
       ValueError: if ``sigma <= 0`` or ``actions`` has the wrong shape.
     """
     sigma = _check_sigma(sigma)
-    actions = _check_actions(mdp, actions)
+    return _gaussian_objective(mdp, _check_actions(mdp, actions), sigma, n_points)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def _gaussian_objective(mdp: FiniteMDP, actions: Array, sigma, n_points: int) -> Array:
     nodes, weights = gauss_hermite(mdp.action_dim, n_points)
     P, r = _gaussian_P_r(mdp, actions, sigma, nodes, weights)
     return jnp.asarray(mdp.mu0) @ jnp.linalg.solve(jnp.eye(mdp.n_states) - mdp.gamma * P, r)
@@ -612,8 +641,11 @@ def offpolicy_objective(mdp: FiniteMDP, actions, d_behaviour) -> Array:
       d_behaviour: ``(n,)``, the behaviour's state distribution (for example
         :func:`behaviour_visitation`); held fixed.
     """
-    actions = _check_actions(mdp, actions)
-    d_beta = _check_distribution(mdp, d_behaviour)
+    return _offpolicy_objective(mdp, _check_actions(mdp, actions), _check_distribution(mdp, d_behaviour))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _offpolicy_objective(mdp: FiniteMDP, actions: Array, d_beta: Array) -> Array:
     P, r = _P_r(mdp, actions)
     return d_beta @ jnp.linalg.solve(jnp.eye(mdp.n_states) - mdp.gamma * P, r)
 
@@ -661,6 +693,62 @@ def offpolicy_gradients(mdp: FiniteMDP, actions, d_behaviour) -> OffPolicyGradie
     approximation = d_beta[:, None] * ev.dqda
     dropped = (mdp.gamma * (ev.P.T @ reach))[:, None] * ev.dqda
     return OffPolicyGradients(true, approximation, dropped)
+
+
+# ---------------------------------------------------------------- compatible function approximation
+
+
+class CompatibleCritic(NamedTuple):
+    r"""The compatible critic :math:`Q_w(s, a) = (a - \mu_\theta(s))^\top \nabla_\theta\mu_\theta(s)^\top w + V(s)`.
+
+    Attributes:
+      w: ``(k,)`` least-squares weights (``theta`` flattened to ``k`` entries).
+      gradient: the policy gradient the critic gives, shaped like ``theta``.
+      fisher: ``(k, k)``, :math:`F = \sum_s d^\mu(s) J_s^\top J_s` for the features used.
+    """
+
+    w: Array
+    gradient: Array
+    fisher: Array
+
+
+def _policy_jacobians(policy: Callable, theta: Array) -> Array:
+    # (n, m, k): d mu(s)_i / d theta_j, theta flattened
+    flat, unravel = theta.reshape(-1), theta.shape
+    return jax.jacobian(lambda t: policy(t.reshape(unravel)))(flat)
+
+
+def compatible_critic(mdp: FiniteMDP, policy: Callable, theta, features: Callable | None = None) -> CompatibleCritic:
+    r"""Fit a linear critic's action-gradient to :math:`\nabla_a Q^\mu` and take the policy gradient it implies.
+
+    With compatible features (``features`` None) the critic's action gradient
+    is :math:`\nabla_a Q_w(s, a) = J_s w`, :math:`J_s = \partial\mu_\theta(s)/\partial\theta`
+    (``m x k``), and :math:`w` solves the :math:`d^\mu`-weighted least squares
+
+    .. math::
+        w^* = \arg\min_w \sum_s d^\mu(s)\, \| J_s w - \nabla_a Q^\mu(s, a)|_{a=\mu(s)} \|^2
+            = F^{-1} \sum_s d^\mu(s) J_s^\top \nabla_a Q^\mu, \qquad F = \sum_s d^\mu(s) J_s^\top J_s .
+
+    The critic's gradient :math:`\frac{1}{1-\gamma}\sum_s d^\mu(s) J_s^\top J_s w^*` is then the exact
+    DPG (Silver et al. 2014, Theorem 3), and :math:`w^* = (1-\gamma) F^{-1}\nabla_\theta J`, the natural gradient.
+
+    Args:
+      features: optional ``features(s) -> (m, k')`` replacing :math:`J_s`, for a
+        non-compatible critic whose action gradient is ``features(s) @ w``.
+
+    Returns:
+      a :class:`CompatibleCritic`; ``fisher`` is :math:`F` built from the features used.
+    """
+    theta = jnp.asarray(theta, dtype=jnp.float64)
+    actions = policy(theta)
+    ev = evaluate(mdp, actions)
+    jac = _policy_jacobians(policy, theta)  # (n, m, k)
+    phi = jac if features is None else jnp.stack([jnp.asarray(features(s)) for s in range(mdp.n_states)])
+    fisher = jnp.einsum("s,sik,sil->kl", ev.d, phi, phi)
+    w = jnp.linalg.lstsq(fisher, jnp.einsum("s,sik,si->k", ev.d, phi, ev.dqda))[0]
+    critic_dqda = jnp.einsum("sik,k->si", phi, w)
+    gradient = jnp.einsum("s,sik,si->k", ev.d / (1.0 - mdp.gamma), jac, critic_dqda).reshape(theta.shape)
+    return CompatibleCritic(w, gradient, fisher)
 
 
 # ---------------------------------------------------------------- optimisation and actor-critic
@@ -755,9 +843,15 @@ def actor_critic(mdp: FiniteMDP, key: Array, actions0, config: ActorCriticConfig
     """
     actions = _check_actions(mdp, actions0, "actions0")
     behaviour = jnp.zeros_like(actions) if behaviour_actions is None else _check_actions(mdp, behaviour_actions, "behaviour_actions")
+    (w, mu, _, _), objectives = _actor_critic_run(mdp, config, key, actions, behaviour)
+    steps = jnp.arange(1, config.n_steps // config.eval_every + 1) * config.eval_every
+    return ActorCriticResult(mu, QuadraticCritic(w), steps, objectives)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _actor_critic_run(mdp: FiniteMDP, c: ActorCriticConfig, key, actions, behaviour):
     n_features = 1 + mdp.action_dim + mdp.action_dim * (mdp.action_dim + 1) // 2
     w0 = jnp.zeros((mdp.n_states, n_features))
-    c = config
     grad_q_a = jax.grad(_critic_q, argnums=2)
 
     def act(key, mu, s):
@@ -781,14 +875,7 @@ def actor_critic(mdp: FiniteMDP, key: Array, actions0, config: ActorCriticConfig
         carry, _ = jax.lax.scan(step, carry, jax.random.split(key, c.eval_every))
         return carry, _evaluate(mdp, carry[1]).J
 
-    @jax.jit
-    def run(key):
-        k0, k1, k2 = jax.random.split(key, 3)
-        s0 = jax.random.categorical(k0, jnp.log(jnp.asarray(mdp.mu0) + 1e-300))
-        carry = (w0, actions, s0, act(k1, actions, s0))
-        n_chunks = c.n_steps // c.eval_every
-        return jax.lax.scan(chunk, carry, jax.random.split(k2, n_chunks))
-
-    (w, mu, _, _), objectives = run(key)
-    steps = jnp.arange(1, c.n_steps // c.eval_every + 1) * c.eval_every
-    return ActorCriticResult(mu, QuadraticCritic(w), steps, objectives)
+    k0, k1, k2 = jax.random.split(key, 3)
+    s0 = jax.random.categorical(k0, jnp.log(jnp.asarray(mdp.mu0) + 1e-300))
+    carry = (w0, actions, s0, act(k1, actions, s0))
+    return jax.lax.scan(chunk, carry, jax.random.split(k2, c.n_steps // c.eval_every))

@@ -9,6 +9,15 @@ every check is built from.
 
 from dpgcore.checks._base import call, compare, fail, passed
 from dpgcore.checks.autodiff import central_difference, quadratic_form_gradient, softmax_transition_jacobian
+from dpgcore.checks.dpg import (
+    action_value_gradient,
+    assemble_dpg,
+    compatible_weights,
+    dropped_term,
+    gaussian_expectation,
+    gaussian_score,
+    state_visitation,
+)
 
 __all__ = [
     "call",
@@ -18,4 +27,11 @@ __all__ = [
     "central_difference",
     "quadratic_form_gradient",
     "softmax_transition_jacobian",
+    "action_value_gradient",
+    "state_visitation",
+    "assemble_dpg",
+    "gaussian_score",
+    "gaussian_expectation",
+    "dropped_term",
+    "compatible_weights",
 ]
