@@ -18,6 +18,7 @@ from dpgcore.checks.dpg import (
     gaussian_score,
     state_visitation,
 )
+from dpgcore.checks.linear_quadratic import lqr_gradient, lyapunov_fixed_point, natural_gradient_step
 
 __all__ = [
     "call",
@@ -34,4 +35,7 @@ __all__ = [
     "gaussian_expectation",
     "dropped_term",
     "compatible_weights",
+    "lyapunov_fixed_point",
+    "lqr_gradient",
+    "natural_gradient_step",
 ]
