@@ -18,6 +18,7 @@ from dpgcore.checks.dpg import (
     gaussian_score,
     state_visitation,
 )
+from dpgcore.checks.exploration import ar1_stationary_variance, euler_stationary_variance, ou_exact_step
 from dpgcore.checks.linear_quadratic import lqr_gradient, lyapunov_fixed_point, natural_gradient_step
 
 __all__ = [
@@ -38,4 +39,7 @@ __all__ = [
     "lyapunov_fixed_point",
     "lqr_gradient",
     "natural_gradient_step",
+    "ou_exact_step",
+    "ar1_stationary_variance",
+    "euler_stationary_variance",
 ]
