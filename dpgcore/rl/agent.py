@@ -1,0 +1,222 @@
+r"""DDPG and TD3 as one pure, jitted update: TD3 is DDPG with three switches.
+
+Critic (every step), with :math:`d` the *termination* flag (a time limit still bootstraps):
+
+.. math::
+    y = r + \gamma (1 - d)\, \min_{i \le N} Q_{\bar\phi_i}\big(s', \tilde a'\big), \qquad
+    L(\phi_i) = \mathbb{E}\,\big(Q_{\phi_i}(s, a) - y\big)^2
+
+Actor (every ``policy_delay`` steps), the DPG through the first critic:
+:math:`\nabla_\theta\, \mathbb{E}\,Q_{\phi_1}(s, \mu_\theta(s))`, then Polyak targets
+:math:`\bar\phi \leftarrow \tau\phi + (1 - \tau)\bar\phi`, :math:`\bar\theta \leftarrow \tau\theta + (1-\tau)\bar\theta`.
+
+The three TD3 switches, independent of each other:
+
+* ``clipped_double_q``: N = 2 critics and the minimum in the target (else N = 1);
+* ``policy_delay``: actor and target updates every ``policy_delay`` critic updates (DDPG: 1);
+* ``target_noise``: target policy smoothing, :math:`\tilde a' = \mathrm{clip}(\mu_{\bar\theta}(s') + \mathrm{clip}(\epsilon, -c, c))`,
+  :math:`\epsilon \sim N(0, \text{target\_noise}^2)` (DDPG: 0, so :math:`\tilde a' = \mu_{\bar\theta}(s')`).
+
+References:
+  Lillicrap et al. (2016), Continuous control with deep reinforcement learning. ICLR.
+  Fujimoto, van Hoof, Meger (2018), Addressing Function Approximation Error in
+  Actor-Critic Methods. ICML.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, replace
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from dpgcore.rl.networks import actor_apply, actor_init, critic_apply, critic_init
+from dpgcore.rl.replay import Batch
+
+__all__ = [
+    "AgentConfig",
+    "ddpg_config",
+    "td3_config",
+    "AgentState",
+    "agent_init",
+    "td_target",
+    "critic_loss",
+    "actor_loss",
+    "polyak_update",
+    "update",
+    "update_many",
+]
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Hyper-parameters and the three TD3 switches (see the module docstring).
+
+    The defaults are small and fast for the labs: 64-64 networks, batch 128, Adam 1e-3,
+    and Polyak ``tau = 0.01`` (the papers use 0.005; on InvertedPendulum-v5 with 64-64
+    networks 0.01 solved all of five seeds by 15k steps, 0.005 three of five by 25k).
+    """
+
+    hidden: tuple = (64, 64)
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.01
+    batch_size: int = 128
+    clipped_double_q: bool = False
+    policy_delay: int = 1
+    target_noise: float = 0.0
+    target_noise_clip: float = 0.5
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))  # hashable: the config is a jit static
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must lie in [0, 1), got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must lie in (0, 1], got {self.tau}")
+        if self.policy_delay < 1:
+            raise ValueError(f"policy_delay must be >= 1, got {self.policy_delay}")
+        if self.target_noise < 0:
+            raise ValueError(f"target_noise must be >= 0, got {self.target_noise}")
+
+    @property
+    def n_critics(self) -> int:
+        return 2 if self.clipped_double_q else 1
+
+
+def ddpg_config(**overrides) -> AgentConfig:
+    """DDPG as in Fujimoto et al.'s re-implementation: one critic, no delay, no smoothing."""
+    return replace(AgentConfig(), **overrides)
+
+
+def td3_config(**overrides) -> AgentConfig:
+    """TD3: clipped double Q, policy delay 2, target smoothing 0.2 clipped at 0.5 (in units of the action scale)."""
+    return replace(AgentConfig(clipped_double_q=True, policy_delay=2, target_noise=0.2, target_noise_clip=0.5), **overrides)
+
+
+class AgentState(NamedTuple):
+    actor: list
+    critic: list
+    actor_target: list
+    critic_target: list
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    step: jax.Array  # number of critic updates so far
+    action_scale: jax.Array
+    action_offset: jax.Array
+
+
+def _optimizers(config: AgentConfig):
+    return optax.adam(config.actor_lr), optax.adam(config.critic_lr)
+
+
+def agent_init(key, obs_dim: int, action_dim: int, action_low, action_high, config: AgentConfig) -> AgentState:
+    """Fresh networks (float32), identical targets, Adam states."""
+    low, high = np.asarray(action_low, np.float32), np.asarray(action_high, np.float32)
+    if low.shape != (action_dim,) or high.shape != (action_dim,) or not np.all(np.isfinite(low)) or not np.all(high > low):
+        raise ValueError(f"action bounds must be finite with high > low, shape ({action_dim},), got {low} and {high}")
+    return _agent_init(key, obs_dim, action_dim, jnp.asarray((high - low) / 2), jnp.asarray((high + low) / 2), config)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 5))
+def _agent_init(key, obs_dim, action_dim, action_scale, action_offset, config: AgentConfig) -> AgentState:
+    # one compiled call instead of one eager dispatch (and compile) per layer
+    k_actor, k_critic = jax.random.split(key)
+    actor = actor_init(k_actor, obs_dim, action_dim, config.hidden)
+    critic = critic_init(k_critic, obs_dim, action_dim, config.hidden, config.n_critics)
+    actor_opt, critic_opt = _optimizers(config)
+    return AgentState(
+        actor, critic, actor, critic, actor_opt.init(actor), critic_opt.init(critic), jnp.zeros((), jnp.int32),
+        action_scale.astype(jnp.float32), action_offset.astype(jnp.float32),
+    )
+
+
+def td_target(state: AgentState, batch: Batch, key, config: AgentConfig) -> jax.Array:
+    r""":math:`y = r + \gamma(1 - d)\min_i Q_{\bar\phi_i}(s', \tilde a')`; no gradient flows into it. Shape ``(B,)``."""
+    next_action = actor_apply(state.actor_target, batch.next_obs, state.action_scale, state.action_offset)
+    if config.target_noise > 0:  # target policy smoothing
+        eps = config.target_noise * jax.random.normal(key, next_action.shape, jnp.float32)
+        eps = jnp.clip(eps, -config.target_noise_clip, config.target_noise_clip) * state.action_scale
+        low, high = state.action_offset - state.action_scale, state.action_offset + state.action_scale
+        next_action = jnp.clip(next_action + eps, low, high)
+    q_next = critic_apply(state.critic_target, batch.next_obs, next_action)  # (N, B)
+    q_next = jnp.min(q_next, axis=0)  # N = 1 for DDPG: the min is the single critic
+    return jax.lax.stop_gradient(batch.reward + config.gamma * (1.0 - batch.terminated) * q_next)
+
+
+def critic_loss(critic_params, state: AgentState, batch: Batch, target: jax.Array):
+    """Sum over critics of the mean squared TD error; also returns the Q-values ``(N, B)``."""
+    q = critic_apply(critic_params, batch.obs, batch.action)
+    return jnp.sum(jnp.mean((q - target[None]) ** 2, axis=1)), q
+
+
+def actor_loss(actor_params, critic_params, state: AgentState, obs):
+    r""":math:`-\mathbb{E}_s\, Q_{\phi_1}(s, \mu_\theta(s))`; its gradient is minus the DPG, :math:`\nabla_\theta\mu\,\nabla_a Q`."""
+    action = actor_apply(actor_params, obs, state.action_scale, state.action_offset)
+    return -jnp.mean(critic_apply(critic_params, obs, action)[0])
+
+
+def polyak_update(target, online, tau: float):
+    r""":math:`\bar\phi \leftarrow \tau\phi + (1-\tau)\bar\phi`, leaf by leaf."""
+    return jax.tree_util.tree_map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def update(state: AgentState, batch: Batch, key, config: AgentConfig):
+    """One critic update and, every ``policy_delay`` steps, one actor and target update.
+
+    Returns:
+      ``(state, metrics)`` with metrics ``critic_loss``, ``actor_loss`` (0 on steps
+      without an actor update), ``actor_updated``, ``q_mean``.
+    """
+    return _update(state, batch, key, config)
+
+
+def _update(state: AgentState, batch: Batch, key, config: AgentConfig):
+    actor_opt, critic_opt = _optimizers(config)
+    target = td_target(state, batch, key, config)
+    (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic, state, batch, target)
+    c_updates, critic_opt_state = critic_opt.update(c_grads, state.critic_opt, state.critic)
+    critic = optax.apply_updates(state.critic, c_updates)
+    state = state._replace(critic=critic, critic_opt=critic_opt_state, step=state.step + 1)
+
+    def actor_step(s: AgentState):
+        a_loss, a_grads = jax.value_and_grad(actor_loss)(s.actor, s.critic, s, batch.obs)
+        a_updates, actor_opt_state = actor_opt.update(a_grads, s.actor_opt, s.actor)
+        actor = optax.apply_updates(s.actor, a_updates)
+        s = s._replace(
+            actor=actor, actor_opt=actor_opt_state,
+            actor_target=polyak_update(s.actor_target, actor, config.tau),
+            critic_target=polyak_update(s.critic_target, s.critic, config.tau),
+        )
+        return s, a_loss
+
+    def skip(s: AgentState):
+        return s, jnp.zeros((), jnp.float32)
+
+    if config.policy_delay == 1:
+        state, a_loss = actor_step(state)
+    else:
+        state, a_loss = jax.lax.cond(state.step % config.policy_delay == 0, actor_step, skip, state)
+    actor_updated = (state.step % config.policy_delay) == 0
+    return state, {"critic_loss": c_loss, "actor_loss": a_loss, "actor_updated": actor_updated, "q_mean": jnp.mean(q)}
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def update_many(state: AgentState, batches: Batch, key, config: AgentConfig):
+    """``len(batches.reward)`` updates fused in one ``lax.scan`` (batches stacked on a leading axis).
+
+    Returns:
+      ``(state, metrics)``, each metric stacked over the updates.
+    """
+    keys = jax.random.split(key, batches.reward.shape[0])
+
+    def body(s, inputs):
+        batch, k = inputs
+        return _update(s, batch, k, config)
+
+    return jax.lax.scan(body, state, (batches, keys))

@@ -1,0 +1,66 @@
+"""The course's environments: Gymnasium's MuJoCo pendulums and classic Pendulum.
+
+Besides making an environment with a clear error for an unknown id or a
+discrete action space, this module reads and writes the simulator state, so a
+Monte Carlo rollout can start from a state stored in the replay buffer.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = ["SUPPORTED_ENVS", "make_env", "sim_state", "set_sim_state", "observe"]
+
+SUPPORTED_ENVS = ("InvertedPendulum-v5", "InvertedDoublePendulum-v5", "Pendulum-v1")
+
+
+def make_env(env_id: str, **kwargs) -> gym.Env:
+    """``gymnasium.make(env_id)`` for an environment with a continuous (Box) action space.
+
+    Raises:
+      ValueError: for an id Gymnasium does not know (naming the supported ones)
+        or an environment whose actions are not a Box.
+    """
+    if env_id not in gym.registry:
+        raise ValueError(f"unknown environment {env_id!r}; the course supports {', '.join(SUPPORTED_ENVS)}")
+    env = gym.make(env_id, **kwargs)
+    if not isinstance(env.action_space, gym.spaces.Box):
+        env.close()
+        raise ValueError(
+            f"{env_id} has a {type(env.action_space).__name__} action space; DPG methods need continuous (Box) actions, "
+            f"for example {SUPPORTED_ENVS[0]}"
+        )
+    return env
+
+
+def sim_state(env: gym.Env) -> np.ndarray | None:
+    """The full simulator state (qpos, qvel for MuJoCo; (theta, theta_dot) for Pendulum), or None if unknown."""
+    base = env.unwrapped
+    if hasattr(base, "data") and hasattr(base.data, "qpos"):
+        return np.concatenate([base.data.qpos, base.data.qvel]).copy()
+    if getattr(base, "state", None) is not None:
+        return np.asarray(base.state, dtype=np.float64).copy()
+    return None
+
+
+def sim_state_dim(env: gym.Env) -> int:
+    state = sim_state(env)
+    return 0 if state is None else len(state)
+
+
+def set_sim_state(env: gym.Env, state: np.ndarray) -> None:
+    """Put the simulator in ``state`` (as returned by :func:`sim_state`)."""
+    base = env.unwrapped
+    if hasattr(base, "data") and hasattr(base.data, "qpos"):
+        nq = base.model.nq
+        base.set_state(state[:nq], state[nq:])
+    elif hasattr(base, "state"):
+        base.state = np.asarray(state, dtype=np.float64).copy()
+    else:
+        raise ValueError(f"{env.spec.id if env.spec else env}: cannot set the simulator state")
+
+
+def observe(env: gym.Env) -> np.ndarray:
+    """The observation of the current simulator state."""
+    return np.asarray(env.unwrapped._get_obs(), dtype=np.float32)

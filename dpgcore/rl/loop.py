@@ -1,0 +1,281 @@
+"""The training loop: plumbing around the pure update of :mod:`dpgcore.rl.agent`.
+
+Acting happens on the host (a numpy copy of the actor, refreshed after every
+chunk of updates); learning happens in chunks of ``chunk`` updates fused in one
+``lax.scan``, with their batches sampled at once. One gradient update per env
+step after the warm-up, as in the TD3 paper.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from dpgcore import noise
+from dpgcore.rl.agent import AgentConfig, AgentState, agent_init, update_many
+from dpgcore.rl.envs import make_env, sim_state, sim_state_dim
+from dpgcore.rl.networks import actor_apply_numpy, critic_apply
+from dpgcore.rl.replay import ReplayBuffer, replay_add, replay_init, replay_sample
+
+__all__ = ["TrainConfig", "TrainResult", "train", "train_many", "evaluate", "host_params", "critic_values", "EXPLORATION"]
+
+EXPLORATION = ("gaussian", "ou", "param")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of one run (the agent's own are in :class:`AgentConfig`).
+
+    Attributes:
+      total_steps: environment steps.
+      warmup_steps: uniformly random actions before learning starts.
+      chunk: updates fused per call (and env steps between calls).
+      eval_every: env steps between evaluations (each of ``eval_episodes`` deterministic episodes).
+      exploration: ``"gaussian"`` (i.i.d.), ``"ou"`` (Ornstein-Uhlenbeck, theta 0.15, dt 1e-2) or
+        ``"param"`` (parameter-space noise, adapted to an action distance of ``exploration_sigma``).
+      exploration_sigma: the noise scale in units of the action half-range (for OU: its stationary std).
+      buffer_size: replay capacity; None keeps every transition of the run.
+      value_states: if > 0, at each evaluation also compare the critic with Monte Carlo
+        returns from this many replay states (see :func:`dpgcore.rl.values.value_estimates`).
+      progress: show a tqdm progress bar.
+    """
+
+    total_steps: int = 25_000
+    warmup_steps: int = 1_000
+    chunk: int = 50
+    eval_every: int = 2_500
+    eval_episodes: int = 10
+    exploration: str = "gaussian"
+    exploration_sigma: float = 0.1
+    buffer_size: int | None = None
+    value_states: int = 0
+    value_horizon: int = 500
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.exploration not in EXPLORATION:
+            raise ValueError(f"exploration must be one of {EXPLORATION}, got {self.exploration!r}")
+        for name in ("total_steps", "chunk", "eval_every", "eval_episodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.warmup_steps < 0 or self.exploration_sigma < 0:
+            raise ValueError("warmup_steps and exploration_sigma must be >= 0")
+
+
+class TrainResult(NamedTuple):
+    record: dict  # JSON-ready: see DESIGN 3.2
+    state: AgentState
+    buffer: ReplayBuffer
+
+
+def host_params(params):
+    """A numpy copy of a parameter pytree, for acting on the host."""
+    return jax.tree_util.tree_map(np.asarray, params)
+
+
+def evaluate(env_id: str, actor, action_scale, action_offset, n_episodes: int = 10, seed: int = 0, envs=None) -> np.ndarray:
+    """Returns of ``n_episodes`` deterministic episodes, run in lockstep with one batched actor call per step.
+
+    Args:
+      actor: numpy actor parameters (:func:`host_params`).
+      envs: optional list of ``n_episodes`` environments to reuse.
+    """
+    envs = envs or [make_env(env_id) for _ in range(n_episodes)]
+    obs = np.stack([np.asarray(env.reset(seed=seed + i)[0], np.float32) for i, env in enumerate(envs)])
+    returns = np.zeros(n_episodes)
+    alive = np.ones(n_episodes, bool)
+    while alive.any():
+        actions = actor_apply_numpy(actor, obs, action_scale, action_offset)
+        for i in np.flatnonzero(alive):
+            o, r, terminated, truncated, _ = envs[i].step(actions[i])
+            returns[i] += r
+            obs[i] = o
+            alive[i] = not (terminated or truncated)
+    return returns
+
+
+class _Exploration:
+    """Host-side exploration noise; reset at every episode start."""
+
+    def __init__(self, kind: str, sigma: float, action_dim: int, rng: np.random.Generator, key):
+        self.kind, self.sigma, self.rng, self.key = kind, sigma, rng, key
+        self.action_dim = action_dim
+        if kind == "ou":
+            # DDPG's process, rescaled so its stationary std is sigma
+            self.ou = noise.OrnsteinUhlenbeck(theta=0.15, sigma=sigma * np.sqrt(2 * 0.15), dt=1e-2)
+            self.a, self.b = self.ou.coefficients("exact")
+        if kind == "param":
+            self.param_state = noise.ParamNoiseState(jnp.asarray(0.05, jnp.float32))
+        self.x = np.zeros(action_dim, np.float32)
+        self.perturbed = None
+
+    def reset(self, actor_params):
+        self.x[:] = 0.0
+        if self.kind == "param":
+            self.key, k = jax.random.split(self.key)
+            self.perturbed = host_params(noise.perturb_params(actor_params, k, self.param_state.scale))
+
+    def act(self, actor_np, obs, scale, offset) -> np.ndarray:
+        if self.kind == "param":
+            return actor_apply_numpy(self.perturbed, obs, scale, offset)
+        if self.kind == "gaussian":
+            self.x = self.sigma * self.rng.standard_normal(self.action_dim).astype(np.float32)
+        else:
+            self.x = (self.a * self.x + self.b * self.rng.standard_normal(self.action_dim)).astype(np.float32)
+        return actor_apply_numpy(actor_np, obs, scale, offset) + scale * self.x
+
+    def adapt(self, actor_np, buffer: ReplayBuffer, scale, offset):
+        if self.kind != "param" or self.perturbed is None or buffer.size == 0:
+            return
+        obs = buffer.obs[self.rng.integers(0, buffer.size, 256)]
+        distance = noise.action_distance(
+            actor_apply_numpy(self.perturbed, obs, scale, offset) / scale, actor_apply_numpy(actor_np, obs, scale, offset) / scale
+        )
+        self.param_state = noise.adapt_param_noise(self.param_state, distance, target=self.sigma)
+
+
+def train(env_id: str, agent_config: AgentConfig, config: TrainConfig = TrainConfig(), seed: int = 0, algo: str = "") -> TrainResult:
+    """Train one agent; returns the run's record, the final agent state and the replay buffer.
+
+    The record holds ``algo, env, seed, steps, eval_returns, eval_return_std,
+    wall_seconds, train_seconds, env_steps_per_second, n_updates`` and the configs,
+    and, with ``config.value_states``, ``q_estimates`` and ``mc_returns``.
+
+    Raises:
+      ValueError: an unknown environment or a discrete action space.
+      FloatingPointError: a loss became NaN or infinite (the message names the step and the loss).
+    """
+    start = time.perf_counter()
+    env = make_env(env_id)
+    eval_envs = [make_env(env_id) for _ in range(config.eval_episodes)]
+    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    low, high = env.action_space.low.astype(np.float32), env.action_space.high.astype(np.float32)
+    key = jax.random.key(seed)
+    key, k_init, k_noise = jax.random.split(key, 3)
+    state = agent_init(k_init, obs_dim, action_dim, low, high, agent_config)
+    scale, offset = np.asarray(state.action_scale), np.asarray(state.action_offset)
+    buffer = replay_init(config.buffer_size or config.total_steps, obs_dim, action_dim, sim_state_dim(env))
+    rng = np.random.default_rng(seed)
+    explore = _Exploration(config.exploration, config.exploration_sigma, action_dim, rng, k_noise)
+    actor_np = host_params(state.actor)
+
+    record = {"algo": algo or ("td3" if agent_config.clipped_double_q else "ddpg"), "env": env_id, "seed": seed,
+              "steps": [], "eval_returns": [], "eval_return_std": [],
+              "agent_config": asdict(agent_config), "train_config": asdict(config)}
+    if config.value_states:
+        from dpgcore.rl.values import value_estimates
+
+        record["q_estimates"], record["mc_returns"] = [], []
+    eval_seconds, n_updates, pending = 0.0, 0, None
+    obs, _ = env.reset(seed=seed)
+    explore.reset(state.actor)
+    bar = tqdm(total=config.total_steps, disable=not config.progress, desc=f"{record['algo']} {env_id} seed {seed}", leave=False)
+    for step in range(1, config.total_steps + 1):
+        if step <= config.warmup_steps:
+            action = rng.uniform(low, high).astype(np.float32)
+        else:
+            action = np.clip(explore.act(actor_np, np.asarray(obs, np.float32), scale, offset), low, high)
+        here = sim_state(env)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        buffer = replay_add(buffer, obs, action, reward, next_obs, terminated, truncated, here)
+        obs = next_obs
+        if terminated or truncated:
+            obs, _ = env.reset()
+            explore.reset(state.actor)
+
+        if step > config.warmup_steps and (step - config.warmup_steps) % config.chunk == 0:
+            # Collect the previous chunk's result, then dispatch this one without waiting for it: XLA computes
+            # on one core while the next `chunk` env steps run here, acting with parameters one chunk old.
+            if pending is not None:
+                actor_np = _collect(pending)
+                explore.adapt(actor_np, buffer, scale, offset)
+            batches = replay_sample(buffer, rng, (config.chunk, agent_config.batch_size))
+            key, k = jax.random.split(key)
+            state, metrics = update_many(state, jax.tree_util.tree_map(jnp.asarray, batches), k, agent_config)
+            pending = (state, metrics, step)
+            n_updates += config.chunk
+            bar.update(config.chunk)
+
+        if step % config.eval_every == 0 or step == config.total_steps:
+            if pending is not None:
+                actor_np, pending = _collect(pending), None
+            t0 = time.perf_counter()
+            returns = evaluate(env_id, actor_np, scale, offset, config.eval_episodes, seed=10_000 * (seed + 1) + step, envs=eval_envs)
+            record["steps"].append(step)
+            record["eval_returns"].append(float(returns.mean()))
+            record["eval_return_std"].append(float(returns.std()))
+            if config.value_states:
+                q_hat, mc = value_estimates(env_id, state, buffer, config.value_states, agent_config.gamma, rng,
+                                            horizon=config.value_horizon)
+                record["q_estimates"].append(float(np.mean(q_hat)))
+                record["mc_returns"].append(float(np.mean(mc)))
+            eval_seconds += time.perf_counter() - t0
+            bar.set_postfix(eval_return=f"{returns.mean():.1f}")
+    bar.close()
+    wall = time.perf_counter() - start
+    record["wall_seconds"] = wall
+    record["train_seconds"] = wall - eval_seconds
+    record["env_steps_per_second"] = config.total_steps / record["train_seconds"]
+    record["n_updates"] = n_updates
+    env.close()
+    for e in eval_envs:
+        e.close()
+    return TrainResult(record, state, buffer)
+
+
+def _collect(pending) -> list:
+    """Wait for a dispatched chunk of updates; check its losses; return the actor for the host."""
+    state, metrics, step = pending
+    _check_finite(metrics, step)
+    return host_params(state.actor)
+
+
+def _check_finite(metrics: dict, step: int) -> None:
+    for name in ("critic_loss", "actor_loss"):
+        values = np.asarray(metrics[name])
+        if not np.all(np.isfinite(values)):
+            raise FloatingPointError(
+                f"{name.replace('_', ' ')} became {values[~np.isfinite(values)][0]} at env step {step}; "
+                "lower the learning rate, or check the rewards and observations for NaN"
+            )
+
+
+def critic_values(state: AgentState, obs) -> np.ndarray:
+    """The first critic's Q(s, mu(s)) at a batch of observations."""
+    from dpgcore.rl.networks import actor_apply
+
+    obs = jnp.asarray(obs, jnp.float32)
+    return np.asarray(critic_apply(state.critic, obs, actor_apply(state.actor, obs, state.action_scale, state.action_offset))[0])
+
+
+def _train_job(job):
+    env_id, agent_config, config, seed, name = job
+    return name, train(env_id, agent_config, config, seed=seed, algo=name).record
+
+
+def train_many(env_id: str, agents: dict, config: TrainConfig, seeds, workers: int = 2) -> dict:
+    """Train every agent of ``agents`` (name -> AgentConfig) on every seed, ``workers`` runs at a time.
+
+    Runs go to fresh processes (one per core), so two seeds train at once on a
+    2-core laptop. Returns name -> list of records, in the order of ``seeds``.
+    """
+    import multiprocessing as mp
+    from dataclasses import replace as _replace
+
+    config = _replace(config, progress=False)
+    jobs = [(env_id, agent, config, int(seed), name) for name, agent in agents.items() for seed in seeds]
+    if workers <= 1:
+        results = [_train_job(j) for j in jobs]
+    else:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            results = pool.map(_train_job, jobs, chunksize=1)
+    runs = {name: [] for name in agents}
+    for name, record in results:
+        runs[name].append(record)
+    return runs

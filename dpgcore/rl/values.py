@@ -1,0 +1,65 @@
+r"""Monte Carlo estimates of the true value, beside the critic's estimate.
+
+From states drawn from the replay buffer, run the current deterministic policy
+and sum discounted rewards for ``horizon`` steps (or until termination),
+ignoring the training time limit: the critic bootstraps through truncation,
+so it estimates this infinite-horizon discounted value. The tail left out
+weighs at most :math:`\gamma^H r_{\max} / (1 - \gamma)`.
+
+References:
+  Fujimoto et al. (2018), section 4.1 and Figure 1 (the same measurement).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from dpgcore.rl.agent import AgentState
+from dpgcore.rl.envs import make_env, observe, set_sim_state
+from dpgcore.rl.networks import actor_apply, actor_apply_numpy, critic_apply
+from dpgcore.rl.replay import ReplayBuffer
+
+__all__ = ["value_estimates", "monte_carlo_returns"]
+
+
+def monte_carlo_returns(env_id: str, actor_np, action_scale, action_offset, sim_states: np.ndarray, gamma: float, horizon: int = 500) -> np.ndarray:
+    """Discounted returns of the deterministic policy from each simulator state, ``(len(sim_states),)``."""
+    envs = [make_env(env_id) for _ in sim_states]
+    obs = []
+    for env, s in zip(envs, sim_states):
+        env.reset(seed=0)
+        set_sim_state(env, s)
+        obs.append(observe(env))
+    obs = np.stack(obs)
+    returns = np.zeros(len(envs))
+    alive = np.ones(len(envs), bool)
+    discount = 1.0
+    for _ in range(horizon):
+        actions = actor_apply_numpy(actor_np, obs, action_scale, action_offset)
+        for i in np.flatnonzero(alive):
+            o, r, terminated, _, _ = envs[i].unwrapped.step(actions[i])
+            returns[i] += discount * r
+            obs[i] = o
+            alive[i] = not terminated
+        discount *= gamma
+        if not alive.any():
+            break
+    for env in envs:
+        env.close()
+    return returns
+
+
+def value_estimates(env_id: str, state: AgentState, buffer: ReplayBuffer, n_states: int, gamma: float,
+                    rng: np.random.Generator, horizon: int = 500) -> tuple[np.ndarray, np.ndarray]:
+    """``(critic, monte_carlo)``: the first critic's Q(s, mu(s)) and the Monte Carlo value at ``n_states`` replay states."""
+    if buffer.sim_state.shape[1] == 0:
+        raise ValueError(f"{env_id}: the replay buffer holds no simulator states, so no Monte Carlo rollouts can start from them")
+    idx = rng.integers(0, buffer.size, n_states)
+    obs = jnp.asarray(buffer.obs[idx])
+    actions = actor_apply(state.actor, obs, state.action_scale, state.action_offset)
+    q = np.asarray(critic_apply(state.critic, obs, actions)[0])
+    actor_np = [tuple(np.asarray(x) for x in layer) for layer in state.actor]
+    mc = monte_carlo_returns(env_id, actor_np, np.asarray(state.action_scale), np.asarray(state.action_offset),
+                             buffer.sim_state[idx], gamma, horizon)
+    return q, mc

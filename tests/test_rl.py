@@ -1,0 +1,213 @@
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dpgcore import rl
+from dpgcore.rl import agent as agent_lib
+from dpgcore.rl import envs, loop as train_lib, networks, replay, values
+
+from conftest import ROOT
+
+OBS, ACT = 3, 2
+LOW, HIGH = np.array([-2.0, -1.0]), np.array([2.0, 3.0])
+
+
+def _state(config, seed=0):
+    return rl.agent_init(jax.random.key(seed), OBS, ACT, LOW, HIGH, config)
+
+
+def _batch(rng, n=16, terminated=None):
+    term = np.zeros(n, np.float32) if terminated is None else np.asarray(terminated, np.float32)
+    return rl.Batch(
+        rng.normal(size=(n, OBS)).astype(np.float32), rng.uniform(-1, 1, size=(n, ACT)).astype(np.float32),
+        rng.normal(size=n).astype(np.float32), rng.normal(size=(n, OBS)).astype(np.float32), term,
+    )
+
+
+def _leaf_dtypes(tree):
+    return {str(x.dtype) for x in jax.tree_util.tree_leaves(tree) if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)}
+
+
+@pytest.mark.parametrize("config", [rl.ddpg_config(), rl.td3_config()], ids=["ddpg", "td3"])
+def test_parameters_optimiser_states_buffers_and_metrics_are_float32_despite_x64(rng, config):
+    assert jax.config.jax_enable_x64  # dpgcore turns it on for the theory modules
+    state = _state(config)
+    assert _leaf_dtypes(state) == {"float32"}
+    new_state, metrics = rl.update(state, jax.tree_util.tree_map(jnp.asarray, _batch(rng)), jax.random.key(1), config)
+    assert _leaf_dtypes(new_state) == {"float32"}
+    assert metrics["critic_loss"].dtype == jnp.float32 and metrics["q_mean"].dtype == jnp.float32
+    buf = rl.replay_init(10, OBS, ACT)
+    assert {buf.obs.dtype, buf.action.dtype, buf.reward.dtype, buf.terminated.dtype} == {np.dtype(np.float32)}
+
+
+def test_actor_stays_inside_the_action_box(rng):
+    state = _state(rl.td3_config())
+    obs = 100 * rng.normal(size=(256, OBS)).astype(np.float32)
+    a = np.asarray(networks.actor_apply(state.actor, obs, state.action_scale, state.action_offset))
+    assert np.all(a >= LOW - 1e-6) and np.all(a <= HIGH + 1e-6)
+    host = networks.actor_apply_numpy(train_lib.host_params(state.actor), obs, np.asarray(state.action_scale), np.asarray(state.action_offset))
+    assert np.allclose(host, a, atol=1e-5)
+
+
+def test_td_target_bootstraps_through_truncation_but_not_termination(rng):
+    config = rl.ddpg_config()
+    state = _state(config)
+    batch = _batch(rng, terminated=[1, 0] * 8)
+    y = np.asarray(agent_lib.td_target(state, jax.tree_util.tree_map(jnp.asarray, batch), jax.random.key(0), config))
+    next_a = networks.actor_apply(state.actor_target, batch.next_obs, state.action_scale, state.action_offset)
+    q_next = np.asarray(networks.critic_apply(state.critic_target, batch.next_obs, next_a)[0])
+    assert np.allclose(y[0::2], batch.reward[0::2])  # terminated: reward only
+    assert np.allclose(y[1::2], batch.reward[1::2] + 0.99 * q_next[1::2], rtol=1e-5)  # not terminated (a time limit counts here)
+
+
+def test_replay_keeps_terminated_and_truncated_apart_and_wraps_around(rng):
+    buf = rl.replay_init(3, OBS, ACT)
+    for i in range(5):
+        buf = rl.replay_add(buf, np.full(OBS, i), np.zeros(ACT), i, np.zeros(OBS), terminated=(i == 3), truncated=(i == 4))
+    assert buf.size == 3 and buf.pointer == 2
+    assert list(buf.reward) == [3.0, 4.0, 2.0] and list(buf.terminated) == [1.0, 0.0, 0.0] and list(buf.truncated) == [0.0, 1.0, 0.0]
+    batch = rl.replay_sample(buf, rng, (4, 5))
+    assert batch.obs.shape == (4, 5, OBS) and batch.terminated.shape == (4, 5)
+
+
+def test_clipped_double_q_takes_the_minimum_of_two_target_critics(rng):
+    config = rl.td3_config(target_noise=0.0)
+    state = _state(config)
+    batch = jax.tree_util.tree_map(jnp.asarray, _batch(rng))
+    y = agent_lib.td_target(state, batch, jax.random.key(0), config)
+    next_a = networks.actor_apply(state.actor_target, batch.next_obs, state.action_scale, state.action_offset)
+    q = networks.critic_apply(state.critic_target, batch.next_obs, next_a)
+    assert q.shape[0] == 2 and not np.allclose(q[0], q[1])
+    assert np.allclose(y, batch.reward + 0.99 * np.minimum(q[0], q[1]), rtol=1e-5)
+
+
+def test_target_policy_smoothing_perturbs_the_target_action_within_its_clip(rng):
+    smooth, plain = rl.td3_config(), rl.td3_config(target_noise=0.0)
+    state = _state(smooth)
+    batch = jax.tree_util.tree_map(jnp.asarray, _batch(rng))
+    assert not np.allclose(agent_lib.td_target(state, batch, jax.random.key(0), smooth), agent_lib.td_target(state, batch, jax.random.key(0), plain))
+    assert np.allclose(agent_lib.td_target(state, batch, jax.random.key(0), smooth), agent_lib.td_target(state, batch, jax.random.key(0), smooth))
+
+
+def test_delayed_policy_updates_touch_the_actor_and_targets_every_second_step(rng):
+    config = rl.td3_config()
+    state = _state(config)
+    batch = jax.tree_util.tree_map(jnp.asarray, _batch(rng))
+    s1, m1 = rl.update(state, batch, jax.random.key(1), config)
+    s2, m2 = rl.update(s1, batch, jax.random.key(2), config)
+    same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+    assert same(s1.actor, state.actor) and same(s1.critic_target, state.critic_target) and not bool(m1["actor_updated"])
+    assert not same(s2.actor, s1.actor) and not same(s2.critic_target, s1.critic_target) and bool(m2["actor_updated"])
+    assert not same(s1.critic, state.critic)  # the critic learns every step
+
+
+def test_actor_gradient_is_the_chain_rule_through_the_critic(rng):
+    """grad_theta of -E Q(s, mu_theta(s)) equals -E[grad_theta mu^T grad_a Q], assembled by hand with a VJP."""
+    state = _state(rl.ddpg_config())
+    obs = jnp.asarray(rng.normal(size=(32, OBS)).astype(np.float32))
+    auto = jax.grad(agent_lib.actor_loss)(state.actor, state.critic, state, obs)
+    mu = lambda p: networks.actor_apply(p, obs, state.action_scale, state.action_offset)
+    actions, pullback = jax.vjp(mu, state.actor)
+    dqda = jax.grad(lambda a: jnp.sum(networks.critic_apply(state.critic, obs, a)[0]))(actions)
+    (by_hand,) = pullback(-dqda / obs.shape[0])
+    for a, b in zip(jax.tree_util.tree_leaves(auto), jax.tree_util.tree_leaves(by_hand)):
+        assert np.allclose(a, b, rtol=1e-4, atol=1e-7)  # float32
+
+
+def test_polyak_update_moves_targets_a_fraction_tau():
+    target, online = {"w": jnp.zeros(3, jnp.float32)}, {"w": jnp.ones(3, jnp.float32)}
+    assert np.allclose(agent_lib.polyak_update(target, online, 0.1)["w"], 0.1)
+
+
+def test_update_many_equals_the_same_updates_one_by_one(rng):
+    config = rl.td3_config()
+    state = _state(config)
+    batches = [_batch(rng) for _ in range(4)]
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *batches)
+    fused, _ = rl.update_many(state, stacked, jax.random.key(3), config)
+    keys = jax.random.split(jax.random.key(3), 4)
+    one = state
+    for b, k in zip(batches, keys):
+        one, _ = rl.update(one, jax.tree_util.tree_map(jnp.asarray, b), k, config)
+    for a, b in zip(jax.tree_util.tree_leaves(fused), jax.tree_util.tree_leaves(one)):
+        assert np.allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_unknown_environment_lists_the_supported_ones():
+    with pytest.raises(ValueError, match="unknown environment 'InvertedPendulum-v9'; the course supports InvertedPendulum-v5"):
+        envs.make_env("InvertedPendulum-v9")
+
+
+def test_discrete_action_space_is_refused():
+    with pytest.raises(ValueError, match="CartPole-v1 has a Discrete action space; DPG methods need continuous"):
+        envs.make_env("CartPole-v1")
+
+
+def test_nan_loss_stops_with_the_step_and_the_loss():
+    with pytest.raises(FloatingPointError, match="critic loss became nan at env step 1234"):
+        train_lib._check_finite({"critic_loss": np.array([0.1, np.nan]), "actor_loss": np.zeros(2)}, 1234)
+
+
+def test_bad_configs_are_value_errors():
+    with pytest.raises(ValueError, match="exploration must be one of"):
+        rl.TrainConfig(exploration="epsilon")
+    with pytest.raises(ValueError, match="tau must lie in"):
+        rl.td3_config(tau=0.0)
+
+
+@pytest.mark.parametrize("env_id", envs.SUPPORTED_ENVS)
+def test_simulator_state_round_trips_to_the_same_observation(env_id):
+    env = envs.make_env(env_id)
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        obs, *_ = env.step(env.action_space.sample())
+    saved = envs.sim_state(env)
+    other = envs.make_env(env_id)
+    other.reset(seed=1)
+    envs.set_sim_state(other, saved)
+    assert np.allclose(envs.observe(other), obs, atol=1e-6)
+
+
+def test_same_seed_gives_the_same_learning_curve_and_the_record_has_its_fields():
+    config = rl.TrainConfig(total_steps=1500, warmup_steps=500, eval_every=500, eval_episodes=2, progress=False, value_states=3, value_horizon=50)
+    one = rl.train("InvertedPendulum-v5", rl.td3_config(), config, seed=7).record
+    two = rl.train("InvertedPendulum-v5", rl.td3_config(), config, seed=7).record
+    assert one["eval_returns"] == two["eval_returns"] and one["q_estimates"] == two["q_estimates"]
+    for key in ("algo", "env", "seed", "steps", "eval_returns", "wall_seconds", "env_steps_per_second"):
+        assert key in one
+    assert one["steps"] == [500, 1000, 1500] and one["n_updates"] == 1000 and one["algo"] == "td3"
+    json.dumps(one)  # JSON-ready
+
+
+def test_monte_carlo_returns_match_a_hand_rollout():
+    env_id = "Pendulum-v1"
+    state = rl.agent_init(jax.random.key(0), 3, 1, [-2.0], [2.0], rl.ddpg_config())
+    actor = train_lib.host_params(state.actor)
+    scale, offset = np.asarray(state.action_scale), np.asarray(state.action_offset)
+    start = np.array([0.5, -0.3])
+    mc = values.monte_carlo_returns(env_id, actor, scale, offset, start[None], gamma=0.9, horizon=40)
+    env = envs.make_env(env_id)
+    env.reset(seed=0)
+    envs.set_sim_state(env, start)
+    obs, total = envs.observe(env), 0.0
+    for t in range(40):
+        obs, r, *_ = env.unwrapped.step(networks.actor_apply_numpy(actor, obs[None], scale, offset)[0])
+        total += 0.9**t * r
+    assert mc[0] == pytest.approx(total, rel=1e-10)
+
+
+def test_train_command_writes_the_record(tmp_path):
+    out = tmp_path / "run.json"
+    result = subprocess.run([sys.executable, "-m", "dpgcore", "train", "--algo", "ddpg", "--env", "Pendulum-v1", "--steps", "1200",
+                             "--seed", "1", "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
+    assert result.returncode == 0, result.stderr
+    record = json.loads(out.read_text())
+    assert record["algo"] == "ddpg" and record["env"] == "Pendulum-v1" and record["steps"][-1] == 1200
+    assert "env steps/s" in result.stdout
+    bad = subprocess.run([sys.executable, "-m", "dpgcore", "train", "--env", "Nope-v0", "--steps", "10"], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2 and "unknown environment 'Nope-v0'" in bad.stderr
