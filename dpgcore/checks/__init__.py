@@ -9,6 +9,14 @@ every check is built from.
 
 from dpgcore.checks._base import call, compare, fail, passed
 from dpgcore.checks.autodiff import central_difference, quadratic_form_gradient, softmax_transition_jacobian
+from dpgcore.checks.deep import (
+    actor_loss,
+    actor_update_steps,
+    clipped_double_q_target,
+    polyak_update,
+    smoothed_target_action,
+    td_target,
+)
 from dpgcore.checks.dpg import (
     action_value_gradient,
     assemble_dpg,
@@ -42,4 +50,10 @@ __all__ = [
     "ou_exact_step",
     "ar1_stationary_variance",
     "euler_stationary_variance",
+    "td_target",
+    "actor_loss",
+    "polyak_update",
+    "clipped_double_q_target",
+    "smoothed_target_action",
+    "actor_update_steps",
 ]

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from dpgcore import noise
 from dpgcore.rl.agent import AgentConfig, AgentState, agent_init, update_many
