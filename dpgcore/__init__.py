@@ -10,7 +10,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from dpgcore import gradcheck, lqr, noise, settings, tabular  # noqa: E402
+from dpgcore import gradcheck, lqr, noise, overestimation, settings, tabular  # noqa: E402
 
-__all__ = ["gradcheck", "lqr", "noise", "settings", "tabular"]
+__all__ = ["gradcheck", "lqr", "noise", "overestimation", "settings", "tabular"]
 __version__ = "0.1.0"

@@ -27,7 +27,10 @@ def _errors(nb):
 
 
 @pytest.mark.parametrize("path", STUDENT_NOTEBOOKS, ids=lambda p: p.name)
-def test_released_notebook_fails_at_its_exercises_and_every_check_fails(path):
+def test_released_notebook_fails_at_its_exercises_and_every_check_fails(path, monkeypatch):
+    # The labs' training budgets do not affect whether a check fails; a tenth of them keeps the suite short.
+    # (The masters run at the default scale under nbmake.)
+    monkeypatch.setenv("DPGCORE_SCALE", "0.1")
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=300, kernel_name="python3", allow_errors=True,
                    resources={"metadata": {"path": str(path.parent)}}).execute()

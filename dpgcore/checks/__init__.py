@@ -9,6 +9,7 @@ every check is built from.
 
 from dpgcore.checks._base import call, compare, fail, passed
 from dpgcore.checks.autodiff import central_difference, quadratic_form_gradient, softmax_transition_jacobian
+from dpgcore.checks.bias import bias_fixed_point, clipped_double_estimate, expected_max_of_two
 from dpgcore.checks.deep import (
     actor_loss,
     actor_update_steps,
@@ -56,4 +57,7 @@ __all__ = [
     "clipped_double_q_target",
     "smoothed_target_action",
     "actor_update_steps",
+    "clipped_double_estimate",
+    "expected_max_of_two",
+    "bias_fixed_point",
 ]

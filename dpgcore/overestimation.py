@@ -1,0 +1,219 @@
+r"""Overestimation: the bias of maximising over noisy estimates, its compounding, and its cures.
+
+The maximum of unbiased estimates is biased upward (Jensen: :math:`\mathbb{E}\max_i \hat Q_i \ge \max_i \mathbb{E}\hat Q_i`);
+bootstrapping feeds that bias back into the estimates. Double estimators remove
+it, the clipped double estimator of TD3 turns it into an underestimate.
+
+References:
+  Thrun & Schwartz (1993), Issues in Using Function Approximation for Reinforcement Learning.
+  van Hasselt (2010), Double Q-learning. NeurIPS.
+  Fujimoto, van Hoof, Meger (2018), Addressing Function Approximation Error in Actor-Critic Methods. ICML.
+  Clark (1961), The greatest of a finite set of random variables. Operations Research.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import integrate, special
+
+__all__ = [
+    "expected_max",
+    "clark_max",
+    "clark_min",
+    "EstimatorBiases",
+    "estimator_biases",
+    "bias_fixed_point",
+    "bias_recursion",
+    "ToyResult",
+    "noisy_q_iteration",
+    "predicted_toy_biases",
+]
+
+
+def _check_n_sigma(n, sigma):
+    if not (float(n) == int(n) and int(n) >= 1):
+        raise ValueError(f"n must be an integer >= 1, got {n}")
+    sigma = float(sigma)
+    if not (np.isfinite(sigma) and sigma >= 0):
+        raise ValueError(f"sigma must be a non-negative standard deviation, got {sigma}")
+    return int(n), sigma
+
+
+@functools.lru_cache(maxsize=4096)
+def _standard_expected_max(n: int) -> float:
+    if n == 1:
+        return 0.0
+
+    def density(x):  # n phi(x) Phi(x)^(n-1), in logs for large n
+        return x * np.exp(np.log(n) - 0.5 * x * x - 0.5 * np.log(2 * np.pi) + (n - 1) * special.log_ndtr(x))
+
+    centre = np.sqrt(2 * np.log(n))
+    pieces = [(-40.0, -5.0), (-5.0, centre), (centre, centre + 10.0)]
+    return float(sum(integrate.quad(density, a, b, epsabs=1e-14, epsrel=1e-12, limit=400)[0] for a, b in pieces))
+
+
+def expected_max(n: int, mu: float = 0.0, sigma: float = 1.0) -> float:
+    r""":math:`\mathbb{E}\max(X_1, \dots, X_n)` for i.i.d. :math:`X_i \sim N(\mu, \sigma^2)`, to about 1e-12.
+
+    .. math:: \mathbb{E}\max = \mu + \sigma \int x\, n\,\phi(x)\,\Phi(x)^{n-1}\,dx
+
+    (n = 2 gives :math:`\mu + \sigma/\sqrt\pi`, n = 3 gives :math:`\mu + 3\sigma/(2\sqrt\pi)`).
+
+    Raises:
+      ValueError: if ``n < 1`` or ``sigma < 0``.
+    """
+    n, sigma = _check_n_sigma(n, sigma)
+    return float(mu) + sigma * _standard_expected_max(n)
+
+
+def clark_max(mu1: float, mu2: float, sigma1: float, sigma2: float, rho: float = 0.0) -> float:
+    r""":math:`\mathbb{E}\max(X_1, X_2)` for jointly Gaussian :math:`X_i \sim N(\mu_i, \sigma_i^2)` with correlation ``rho`` (Clark 1961).
+
+    .. math::
+        \theta = \sqrt{\sigma_1^2 + \sigma_2^2 - 2\rho\sigma_1\sigma_2},\ \alpha = (\mu_1 - \mu_2)/\theta:\quad
+        \mathbb{E}\max = \mu_1\Phi(\alpha) + \mu_2\Phi(-\alpha) + \theta\,\phi(\alpha)
+    """
+    for name, s in (("sigma1", sigma1), ("sigma2", sigma2)):
+        if not (np.isfinite(s) and s >= 0):
+            raise ValueError(f"{name} must be a non-negative standard deviation, got {s}")
+    if not -1.0 <= rho <= 1.0:
+        raise ValueError(f"rho must lie in [-1, 1], got {rho}")
+    theta = np.sqrt(max(sigma1**2 + sigma2**2 - 2 * rho * sigma1 * sigma2, 0.0))
+    if theta == 0.0:
+        return float(max(mu1, mu2))
+    alpha = (mu1 - mu2) / theta
+    return float(mu1 * special.ndtr(alpha) + mu2 * special.ndtr(-alpha) + theta * np.exp(-0.5 * alpha**2) / np.sqrt(2 * np.pi))
+
+
+def clark_min(mu1: float, mu2: float, sigma1: float, sigma2: float, rho: float = 0.0) -> float:
+    """:math:`\\mathbb{E}\\min(X_1, X_2) = \\mu_1 + \\mu_2 - \\mathbb{E}\\max(X_1, X_2)`."""
+    return float(mu1 + mu2 - clark_max(mu1, mu2, sigma1, sigma2, rho))
+
+
+class EstimatorBiases(NamedTuple):
+    """Bias of three estimators of :math:`\\max_a q_a` when all K true values are equal."""
+
+    single: float  # max_a A_a
+    double: float  # B_{argmax A}
+    clipped_double: float  # min(A_{a*}, B_{a*}), a* = argmax A
+
+
+def estimator_biases(n_actions: int, sigma: float) -> EstimatorBiases:
+    r"""Exact biases for K equal true values and independent :math:`N(0, \sigma^2)` estimation errors.
+
+    * single: :math:`\sigma\, e_K`, with :math:`e_n = \mathbb{E}\max` of n standard normals;
+    * double (van Hasselt): 0, since ``B`` is independent of the argmax of ``A``;
+    * clipped double (TD3): :math:`\sigma(e_K - e_{K+1})`: :math:`\min(M, Z) = M + Z - \max(M, Z)` and
+      :math:`\max(M, Z)` of the maximum of K and one more independent normal is the maximum of K + 1.
+    """
+    n, sigma = _check_n_sigma(n_actions, sigma)
+    e_k, e_k1 = expected_max(n, 0.0, sigma), expected_max(n + 1, 0.0, sigma)
+    return EstimatorBiases(e_k, 0.0, e_k - e_k1)
+
+
+def bias_fixed_point(gamma: float, c: float, sigma: float) -> float:
+    r"""The fixed point :math:`b^* = \gamma c\sigma / (1 - \gamma)` of :math:`b \leftarrow \gamma(c\sigma + b)`.
+
+    Each bootstrap adds the one-step bias :math:`c\sigma` of the max (``c`` = :math:`e_K`
+    for K actions) and discounts the bias already in the next state's estimate.
+    """
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma must lie in [0, 1), got {gamma}")
+    return gamma * c * sigma / (1.0 - gamma)
+
+
+def bias_recursion(gamma: float, c: float, sigma: float, n_iter: int, b0: float = 0.0) -> np.ndarray:
+    r"""The iterates :math:`b_{k+1} = \gamma(c\sigma + b_k)`, ``(n_iter + 1,)`` from ``b0``."""
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma must lie in [0, 1), got {gamma}")
+    b = [float(b0)]
+    for _ in range(int(n_iter)):
+        b.append(gamma * (c * sigma + b[-1]))
+    return np.array(b)
+
+
+class ToyResult(NamedTuple):
+    """Measured bias of each estimator's Q-values on the self-looping toy, with standard errors."""
+
+    bias: dict
+    stderr: dict
+    true_value: float
+
+
+def predicted_toy_biases(n_actions: int, reward_std: float, n_samples: int, gamma: float) -> dict:
+    r"""The toy's predicted Q-value biases at the fixed point, :math:`\gamma\,\beta\,/(1 - \gamma)` with :math:`\beta` the one-step bias.
+
+    The one-step errors are the sample means' errors, standard deviation :math:`\sigma_r/\sqrt N`;
+    ``shared`` is the clipped double estimator whose two tables see the same samples.
+    """
+    one_step = estimator_biases(n_actions, reward_std / np.sqrt(n_samples))
+    scale = gamma / (1.0 - gamma)
+    return {"single": scale * one_step.single, "double": 0.0, "clipped_double": scale * one_step.clipped_double,
+            "clipped_double_shared": scale * one_step.single}
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 3, 4, 5, 6))
+def _toy(key, n_actions, n_replicas, n_iter, n_samples, reward_std, gamma, reward_mean):
+    def sample_means(k):  # (2, replicas, actions): the mean of N noisy rewards, two independent tables
+        return reward_mean + reward_std / np.sqrt(n_samples) * jax.random.normal(k, (2, n_replicas, n_actions))
+
+    def step(carry, k):
+        single, da, db, ca, cb, sa, sb = carry
+        noise = sample_means(k)
+        # single estimator (Q-learning): y = rbar + gamma max_a Q(a)
+        single = noise[0] + gamma * jnp.max(single, axis=1, keepdims=True)
+        # double (van Hasselt): A's target evaluates A's argmax with B, and B's with A
+        a_star = jnp.argmax(da, axis=1)
+        b_star = jnp.argmax(db, axis=1)
+        pick = lambda q, i: jnp.take_along_axis(q, i[:, None], axis=1)
+        da, db = noise[0] + gamma * pick(db, a_star), noise[1] + gamma * pick(da, b_star)
+        # clipped double (TD3): both tables regress to r + gamma min(A(a*), B(a*)), a* = argmax A
+        c_star = jnp.argmax(ca, axis=1)
+        y = gamma * jnp.minimum(pick(ca, c_star), pick(cb, c_star))
+        ca, cb = noise[0] + y, noise[1] + y
+        # clipped double whose two tables see the same samples: they stay identical
+        s_star = jnp.argmax(sa, axis=1)
+        ys = gamma * jnp.minimum(pick(sa, s_star), pick(sb, s_star))
+        sa, sb = noise[0] + ys, noise[0] + ys
+        means = jnp.stack([single.mean(1), da.mean(1), ca.mean(1), sa.mean(1)])  # (4, replicas)
+        return (single, da, db, ca, cb, sa, sb), means
+
+    zeros = jnp.zeros((n_replicas, n_actions))
+    _, means = jax.lax.scan(step, (zeros,) * 7, jax.random.split(key, n_iter))
+    return means  # (n_iter, 4, replicas)
+
+
+def noisy_q_iteration(key, n_actions: int = 2, reward_mean: float = 1.0, reward_std: float = 1.0, n_samples: int = 4,
+                      gamma: float = 0.9, n_iter: int = 300, n_replicas: int = 4000, burn_in: int | None = None) -> ToyResult:
+    r"""Sampled Q-iteration on one self-looping state with K equally good actions.
+
+    Every iteration re-estimates each action's reward by the mean of ``n_samples``
+    draws of :math:`N(\text{reward\_mean}, \text{reward\_std}^2)` and bootstraps on the
+    estimator's value of the (only) next state; the true value of every action is
+    :math:`\text{reward\_mean}/(1-\gamma)`. Measured over ``n_replicas`` independent copies,
+    averaged over the iterations after ``burn_in`` (default: when :math:`\gamma^k < 10^{-6}`).
+
+    Returns:
+      a :class:`ToyResult` with the bias and its standard error (over replicas) for
+      ``single``, ``double``, ``clipped_double`` and ``clipped_double_shared``.
+    """
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma must lie in [0, 1), got {gamma}")
+    _check_n_sigma(n_actions, reward_std)
+    burn_in = int(np.ceil(np.log(1e-6) / np.log(gamma))) if burn_in is None else burn_in
+    if burn_in >= n_iter:
+        raise ValueError(f"n_iter must exceed burn_in = {burn_in}; increase n_iter")
+    means = np.asarray(_toy(key, int(n_actions), int(n_replicas), int(n_iter), int(n_samples), float(reward_std), float(gamma), float(reward_mean)))
+    true = reward_mean / (1.0 - gamma)
+    per_replica = means[burn_in:].mean(axis=0) - true  # (4, replicas)
+    names = ["single", "double", "clipped_double", "clipped_double_shared"]
+    return ToyResult(
+        {n: float(per_replica[i].mean()) for i, n in enumerate(names)},
+        {n: float(per_replica[i].std(ddof=1) / np.sqrt(n_replicas)) for i, n in enumerate(names)},
+        true,
+    )
