@@ -100,6 +100,9 @@ def evaluate(env_id: str, actor, action_scale, action_offset, n_episodes: int = 
     return returns
 
 
+_perturb = jax.jit(noise.perturb_params)  # once per episode: one compiled call, not one dispatch per leaf
+
+
 class _Exploration:
     """Host-side exploration noise; reset at every episode start."""
 
@@ -119,7 +122,7 @@ class _Exploration:
         self.x[:] = 0.0
         if self.kind == "param":
             self.key, k = jax.random.split(self.key)
-            self.perturbed = host_params(noise.perturb_params(actor_params, k, self.param_state.scale))
+            self.perturbed = host_params(_perturb(actor_params, k, self.param_state.scale))
 
     def act(self, actor_np, obs, scale, offset) -> np.ndarray:
         if self.kind == "param":
@@ -260,7 +263,10 @@ def _train_job(job):
 
 
 def train_many(env_id: str, agents: dict, config: TrainConfig, seeds, workers: int = 2) -> dict:
-    """Train every agent of ``agents`` (name -> AgentConfig) on every seed, ``workers`` runs at a time.
+    """Train every agent of ``agents`` on every seed, ``workers`` runs at a time.
+
+    ``agents`` maps a name to an :class:`AgentConfig`, or to an ``(AgentConfig, TrainConfig)``
+    pair that replaces ``config`` for that entry (to compare exploration schemes, say).
 
     Runs go to fresh processes (one per core), so two seeds train at once on a
     2-core laptop. Returns name -> list of records, in the order of ``seeds``.
@@ -269,7 +275,10 @@ def train_many(env_id: str, agents: dict, config: TrainConfig, seeds, workers: i
     from dataclasses import replace as _replace
 
     config = _replace(config, progress=False)
-    jobs = [(env_id, agent, config, int(seed), name) for name, agent in agents.items() for seed in seeds]
+    jobs = []
+    for name, agent in agents.items():
+        agent, run_config = agent if isinstance(agent, tuple) else (agent, config)
+        jobs += [(env_id, agent, _replace(run_config, progress=False), int(seed), name) for seed in seeds]
     if workers <= 1:
         results = [_train_job(j) for j in jobs]
     else:
