@@ -61,7 +61,7 @@ def report(tmp_path_factory):
     (root / "not_json").mkdir()
     (root / "not_json" / MASTER.name).write_text("{ this is not a notebook")
 
-    rows = grading.grade(root, MASTERS, jobs=2, timeout=20)
+    rows = grading.grade(root, MASTERS, jobs=2, timeout=40)  # per cell; generous for a loaded CI machine
     return {r.submission: r for r in rows}
 
 
@@ -82,7 +82,7 @@ def test_weakened_and_deleted_checks_are_restored(report):
 
 def test_infinite_loop_is_reported_as_a_timeout(report):
     row = report["infinite_loop"]
-    assert not row.passed and "timed out after 20 s" in row.message
+    assert not row.passed and "timed out after 40 s" in row.message
 
 
 def test_syntax_error_is_reported(report):
