@@ -29,6 +29,7 @@ grade: $(STAMP)
 	$(BIN)/dpg-course grade $(SUBMISSIONS) --jobs $(JOBS)
 
 bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_theory.py
 	$(BIN)/python benchmarks/bench.py
 
 clean:

@@ -9,7 +9,7 @@ import pytest
 
 from dpgcore import rl
 from dpgcore.rl import agent as agent_lib
-from dpgcore.rl import envs, loop as train_lib, networks, replay, values
+from dpgcore.rl import envs, loop as train_lib, networks, values
 
 from conftest import ROOT
 
@@ -50,7 +50,7 @@ def test_actor_stays_inside_the_action_box(rng):
     obs = 100 * rng.normal(size=(256, OBS)).astype(np.float32)
     a = np.asarray(networks.actor_apply(state.actor, obs, state.action_scale, state.action_offset))
     assert np.all(a >= LOW - 1e-6) and np.all(a <= HIGH + 1e-6)
-    host = networks.actor_apply_numpy(train_lib.host_params(state.actor), obs, np.asarray(state.action_scale), np.asarray(state.action_offset))
+    host = networks.actor_apply_numpy(networks.host_params(state.actor), obs, np.asarray(state.action_scale), np.asarray(state.action_offset))
     assert np.allclose(host, a, atol=1e-5)
 
 
@@ -187,7 +187,7 @@ def test_same_seed_gives_the_same_learning_curve_and_the_record_has_its_fields()
 def test_monte_carlo_returns_match_a_hand_rollout():
     env_id = "Pendulum-v1"
     state = rl.agent_init(jax.random.key(0), 3, 1, [-2.0], [2.0], rl.ddpg_config())
-    actor = train_lib.host_params(state.actor)
+    actor = networks.host_params(state.actor)
     scale, offset = np.asarray(state.action_scale), np.asarray(state.action_offset)
     start = np.array([0.5, -0.3])
     mc = values.monte_carlo_returns(env_id, actor, scale, offset, start[None], gamma=0.9, horizon=40)

@@ -20,10 +20,10 @@ from tqdm import tqdm
 from dpgcore import noise
 from dpgcore.rl.agent import AgentConfig, AgentState, agent_init, update_many
 from dpgcore.rl.envs import make_env, sim_state, sim_state_dim
-from dpgcore.rl.networks import actor_apply_numpy, critic_apply
+from dpgcore.rl.networks import actor_apply_numpy, host_params
 from dpgcore.rl.replay import ReplayBuffer, replay_add, replay_init, replay_sample
 
-__all__ = ["TrainConfig", "TrainResult", "train", "train_many", "evaluate", "host_params", "critic_values", "EXPLORATION"]
+__all__ = ["TrainConfig", "TrainResult", "train", "train_many", "evaluate", "EXPLORATION"]
 
 EXPLORATION = ("gaussian", "ou", "param")
 
@@ -72,11 +72,6 @@ class TrainResult(NamedTuple):
     record: dict  # JSON-ready: see DESIGN 3.2
     state: AgentState
     buffer: ReplayBuffer
-
-
-def host_params(params):
-    """A numpy copy of a parameter pytree, for acting on the host."""
-    return jax.tree_util.tree_map(np.asarray, params)
 
 
 def evaluate(env_id: str, actor, action_scale, action_offset, n_episodes: int = 10, seed: int = 0, envs=None) -> np.ndarray:
@@ -247,14 +242,6 @@ def _check_finite(metrics: dict, step: int) -> None:
                 f"{name.replace('_', ' ')} became {values[~np.isfinite(values)][0]} at env step {step}; "
                 "lower the learning rate, or check the rewards and observations for NaN"
             )
-
-
-def critic_values(state: AgentState, obs) -> np.ndarray:
-    """The first critic's Q(s, mu(s)) at a batch of observations."""
-    from dpgcore.rl.networks import actor_apply
-
-    obs = jnp.asarray(obs, jnp.float32)
-    return np.asarray(critic_apply(state.critic, obs, actor_apply(state.actor, obs, state.action_scale, state.action_offset))[0])
 
 
 def _train_job(job):

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["mlp_init", "mlp_apply", "actor_init", "actor_apply", "critic_init", "critic_apply", "actor_apply_numpy"]
+__all__ = ["mlp_init", "mlp_apply", "actor_init", "actor_apply", "critic_init", "critic_apply", "actor_apply_numpy", "host_params"]
 
 DTYPE = jnp.float32
 
@@ -68,3 +68,8 @@ def actor_apply_numpy(params, obs: np.ndarray, action_scale: np.ndarray, action_
         x = np.maximum(x @ W + b, 0.0)
     W, b = params[-1]
     return action_offset + action_scale * np.tanh(x @ W + b)
+
+
+def host_params(params):
+    """A numpy copy of a parameter pytree, for :func:`actor_apply_numpy` on the host."""
+    return jax.tree_util.tree_map(np.asarray, params)

@@ -17,7 +17,7 @@ import numpy as np
 
 from dpgcore.rl.agent import AgentState
 from dpgcore.rl.envs import make_env, observe, set_sim_state
-from dpgcore.rl.networks import actor_apply, actor_apply_numpy, critic_apply
+from dpgcore.rl.networks import actor_apply, actor_apply_numpy, critic_apply, host_params
 from dpgcore.rl.replay import ReplayBuffer
 
 __all__ = ["value_estimates", "monte_carlo_returns"]
@@ -59,7 +59,6 @@ def value_estimates(env_id: str, state: AgentState, buffer: ReplayBuffer, n_stat
     obs = jnp.asarray(buffer.obs[idx])
     actions = actor_apply(state.actor, obs, state.action_scale, state.action_offset)
     q = np.asarray(critic_apply(state.critic, obs, actions)[0])
-    actor_np = [tuple(np.asarray(x) for x in layer) for layer in state.actor]
-    mc = monte_carlo_returns(env_id, actor_np, np.asarray(state.action_scale), np.asarray(state.action_offset),
+    mc = monte_carlo_returns(env_id, host_params(state.actor), np.asarray(state.action_scale), np.asarray(state.action_offset),
                              buffer.sim_state[idx], gamma, horizon)
     return q, mc
