@@ -220,6 +220,9 @@ def _P_r(mdp: FiniteMDP, actions: Array):
     return P, r
 
 
+_P_r_jit = jax.jit(_P_r, static_argnums=0)
+
+
 def _q_gradient(mdp: FiniteMDP, actions: Array, V: Array) -> Array:
     # grad_a [r(s, a) + gamma P(.|s, a) . V] with V held fixed: the Bellman equation differentiated in a
     def q(s, a):
@@ -252,7 +255,7 @@ def evaluate(mdp: FiniteMDP, actions) -> Evaluation:
 
 def transition_matrix(mdp: FiniteMDP, actions) -> Array:
     """``(n, n)``: ``P[s, s'] = P(s' | s, actions[s])``."""
-    return jax.jit(_P_r, static_argnums=0)(mdp, _check_actions(mdp, actions))[0]
+    return _P_r_jit(mdp, _check_actions(mdp, actions))[0]
 
 
 def reward_vector(mdp: FiniteMDP, actions) -> Array:

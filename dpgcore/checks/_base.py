@@ -14,7 +14,7 @@ import numpy as np
 
 from dpgcore.gradcheck import relative_error
 
-__all__ = ["call", "compare", "passed", "fail"]
+__all__ = ["call", "compare", "passed", "fail", "scalar_or_none"]
 
 
 def fail(label: str, message: str) -> None:
@@ -97,6 +97,14 @@ def compare(
             message += " " + hint
         fail(label, message)
     return worst_err
+
+
+def scalar_or_none(value) -> float | None:
+    """``value`` as a float, or None when it is not one number (so a hint test can skip it)."""
+    try:
+        return float(np.asarray(value, dtype=np.float64))
+    except (TypeError, ValueError):
+        return None
 
 
 def passed(label: str, max_error: float | None = None) -> None:

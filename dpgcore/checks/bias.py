@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dpgcore import overestimation
-from dpgcore.checks._base import call, compare, passed
+from dpgcore.checks._base import call, compare, passed, scalar_or_none
 
 __all__ = ["clipped_double_estimate", "expected_max_of_two", "bias_fixed_point"]
 
@@ -43,18 +43,13 @@ def expected_max_of_two(student_fn, seed: int = 42) -> None:
         yours = call(label, student_fn, mu1, mu2, s1, s2, rho)
         expected = overestimation.clark_max(mu1, mu2, s1, s2, rho)
         hint = "With theta = sqrt(s1^2 + s2^2 - 2 rho s1 s2) and alpha = (mu1 - mu2)/theta: mu1 Phi(alpha) + mu2 Phi(-alpha) + theta phi(alpha)."
-        try:
-            y = float(yours)
-            theta_wrong = np.sqrt(s1**2 + s2**2)
-            a = (mu1 - mu2) / theta_wrong
-            from scipy.special import ndtr
-
-            if rho != 0 and abs(y - (mu1 * ndtr(a) + mu2 * ndtr(-a) + theta_wrong * np.exp(-a * a / 2) / np.sqrt(2 * np.pi))) < 1e-9:
+        y = scalar_or_none(yours)
+        if y is not None:
+            uncorrelated = overestimation.clark_max(mu1, mu2, s1, s2, 0.0)
+            if rho != 0 and abs(y - uncorrelated) < 1e-9:
                 hint = "You ignored the correlation: X1 - X2 has variance s1^2 + s2^2 - 2 rho s1 s2."
             elif abs(y - max(mu1, mu2)) < 1e-12 and not (s1 == s2 and rho == 1):
                 hint = "max(mu1, mu2) is the maximum of the means; the mean of the maximum is larger (Jensen)."
-        except (TypeError, ValueError):
-            pass
         worst = max(worst, compare(label, f"E max for mu = ({mu1:.2f}, {mu2:.2f}), sigma = ({s1:.2f}, {s2:.2f}), rho = {rho:.2f}",
                                    yours, expected, 1e-10, hint))
     passed(label, worst)
@@ -70,10 +65,8 @@ def bias_fixed_point(student_fn, seed: int = 43) -> None:
         yours = call(label, student_fn, gamma, c, sigma)
         expected = overestimation.bias_fixed_point(gamma, c, sigma)
         hint = "Set b = gamma (c sigma + b) and solve for b."
-        try:
-            if abs(float(yours) - c * sigma / (1 - gamma)) < 1e-9 * abs(expected):
-                hint = "The first bootstrap is already discounted: b = gamma c sigma / (1 - gamma), not c sigma / (1 - gamma)."
-        except (TypeError, ValueError):
-            pass
+        y = scalar_or_none(yours)
+        if y is not None and abs(y - c * sigma / (1 - gamma)) < 1e-9 * abs(expected):
+            hint = "The first bootstrap is already discounted: b = gamma c sigma / (1 - gamma), not c sigma / (1 - gamma)."
         worst = max(worst, compare(label, f"bias fixed point (gamma = {gamma:.3f})", yours, expected, 1e-12, hint))
     passed(label, worst)

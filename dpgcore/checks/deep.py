@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore.checks._base import call, compare, fail, passed
+from dpgcore.checks._base import call, compare, fail, passed, scalar_or_none
 from dpgcore.rl import agent as agent_lib
 from dpgcore.rl import networks
 
@@ -63,11 +63,9 @@ def actor_loss(student_fn, seed: int = 32) -> None:
         value = call(label, student_fn, *args)
         expected = float(agent_lib.actor_loss(state.actor, state.critic, state, obs))
         hint = "Return -mean over the batch of critic_apply(critic, obs, actor_apply(actor, obs, scale, offset))[0]."
-        try:
-            if abs(float(value) + expected) < 1e-5 * max(1.0, abs(expected)):
-                hint = "The sign is flipped: the actor maximises Q, so its loss is minus the mean Q."
-        except (TypeError, ValueError):
-            pass
+        y = scalar_or_none(value)
+        if y is not None and abs(y + expected) < 1e-5 * max(1.0, abs(expected)):
+            hint = "The sign is flipped: the actor maximises Q, so its loss is minus the mean Q."
         worst = max(worst, compare(label, "actor loss value", value, expected, FLOAT32, hint))
         try:
             grads = jax.grad(lambda p: student_fn(p, *args[1:]))(state.actor)

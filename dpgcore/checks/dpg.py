@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import tabular
-from dpgcore.checks._base import call, compare, passed
+from dpgcore.checks._base import call, compare, passed, scalar_or_none
 
 __all__ = [
     "action_value_gradient",
@@ -151,10 +151,7 @@ def gaussian_expectation(student_fn, seed: int = 5) -> None:
     for f, expected, name in cases:
         yours = call(label, student_fn, f, mu, sigma, 20)
         hint = "Use nodes x_k, weights w_k of numpy.polynomial.hermite_e.hermegauss: E f = sum_k w_k f(mu + sigma x_k) / sqrt(2 pi)."
-        try:
-            y = float(np.asarray(yours))
-        except (TypeError, ValueError):
-            y = None
+        y = scalar_or_none(yours)
         if y is not None and name == "f(a) = 1" and abs(y - np.sqrt(2 * np.pi)) < 1e-6:
             hint = "Your weights sum to sqrt(2 pi): divide them by sqrt(2 pi) so that E[1] = 1."
         elif y is not None and name == "f(a) = 1" and abs(y - np.sqrt(np.pi)) < 1e-6:

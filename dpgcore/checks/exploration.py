@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dpgcore import noise
-from dpgcore.checks._base import call, compare, passed
+from dpgcore.checks._base import call, compare, passed, scalar_or_none
 
 __all__ = ["ou_exact_step", "ar1_stationary_variance", "euler_stationary_variance"]
 
@@ -44,12 +44,9 @@ def ar1_stationary_variance(student_fn, seed: int = 22) -> None:
         yours = call(label, student_fn, a, b)
         expected = b**2 / (1 - a**2)
         hint = "At stationarity Var x' = Var x = v, and Var(a x + b xi) = a^2 v + b^2: solve for v."
-        try:
-            y = float(yours)
-            if abs(y - b / (1 - a)) < 1e-9 * abs(b / (1 - a)) or abs(y - b**2 / (1 - a)) < 1e-9 * b**2:
-                hint = "Variances scale with squares: Var(a x) = a^2 Var x, so v = b^2 / (1 - a^2)."
-        except (TypeError, ValueError):
-            pass
+        y = scalar_or_none(yours)
+        if y is not None and (abs(y - b / (1 - a)) < 1e-9 * abs(b / (1 - a)) or abs(y - b**2 / (1 - a)) < 1e-9 * b**2):
+            hint = "Variances scale with squares: Var(a x) = a^2 Var x, so v = b^2 / (1 - a^2)."
         worst = max(worst, compare(label, f"stationary variance for a = {a:.3f}, b = {b:.3f}", yours, expected, 1e-12, hint))
     passed(label, worst)
 
@@ -64,10 +61,8 @@ def euler_stationary_variance(student_fn, seed: int = 23) -> None:
         yours = call(label, student_fn, theta, sigma, dt)
         expected = noise.OrnsteinUhlenbeck(theta, sigma, dt).euler_stationary_variance
         hint = "Euler is x' = (1 - theta dt) x + sigma sqrt(dt) xi: use Exercise 5.2 with a = 1 - theta dt, b = sigma sqrt(dt), and simplify."
-        try:
-            if abs(float(yours) - sigma**2 / (2 * theta)) < 1e-12:
-                hint = "That is the true OU variance sigma^2 / (2 theta); the Euler chain's differs by the factor 2 / (2 - theta dt)."
-        except (TypeError, ValueError):
-            pass
+        y = scalar_or_none(yours)
+        if y is not None and abs(y - sigma**2 / (2 * theta)) < 1e-12:
+            hint = "That is the true OU variance sigma^2 / (2 theta); the Euler chain's differs by the factor 2 / (2 - theta dt)."
         worst = max(worst, compare(label, f"Euler stationary variance (theta dt = {theta * dt:.3f})", yours, expected, 1e-12, hint))
     passed(label, worst)
