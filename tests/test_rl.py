@@ -11,7 +11,7 @@ import pytest
 
 from dpgcore import rl
 from dpgcore.rl import agent as agent_lib
-from dpgcore.rl import compile_cache, envs, loop as train_lib, networks, values
+from dpgcore.rl import compile_cache, envs, loop as train_lib, networks, values, xla_threads
 
 from conftest import ROOT
 
@@ -231,12 +231,14 @@ import json, sys
 from dpgcore import rl
 config = rl.TrainConfig(total_steps=1500, warmup_steps=500, eval_every=500, eval_episodes=2, progress=False, value_states=3, value_horizon=30)
 result = rl.train("InvertedPendulum-v5", rl.td3_config(), config, seed=2)
-print(json.dumps({**result.record, "actor": [w.tolist() for layer in jax.device_get(result.state.actor) for w in layer]}))
-""".replace("import json, sys", "import json, sys, jax")
+pool = sum(open(f"/proc/self/task/{t}/comm").read().strip() == "tf_XLAEigen" for t in os.listdir("/proc/self/task"))
+print(json.dumps({**result.record, "actor": [w.tolist() for layer in jax.device_get(result.state.actor) for w in layer],
+                  "pool_threads": pool}))
+""".replace("import json, sys", "import json, os, sys, jax")
 
 
-def _run_in_fresh_process(cache: str) -> dict:
-    env = {**os.environ, compile_cache.ENV_VAR: cache}
+def _run_in_fresh_process(cache: str, threads: str = "1") -> dict:
+    env = {**os.environ, compile_cache.ENV_VAR: cache, xla_threads.ENV_VAR: threads}
     done = subprocess.run([sys.executable, "-c", _RUN], capture_output=True, text=True, cwd=ROOT, env=env)
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout)
@@ -253,6 +255,28 @@ def test_compile_cache_changes_no_number_and_a_warm_run_compiles_nothing(tmp_pat
     assert off["n_compilations"] == cold["n_compilations"] == warm["n_compilations"] == 3
     assert off["n_cache_hits"] == 0 and cold["n_cache_hits"] == 0 and warm["n_cache_hits"] == 3
     assert any((tmp_path / "cache").iterdir())
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="affinity masks are how JAX sizes its pool (Linux)")
+def test_one_pool_thread_changes_no_number():
+    one, every = _run_in_fresh_process("off", threads="1"), _run_in_fresh_process("off", threads="all")
+    for key in ("eval_returns", "q_estimates", "mc_returns", "actor"):
+        assert one[key] == every[key], key  # bit for bit
+    cpus = len(os.sched_getaffinity(0))
+    assert one["pool_threads"] == 1 and every["pool_threads"] == cpus
+
+
+def test_xla_threads_setting_takes_a_count_or_all(monkeypatch):
+    monkeypatch.delenv(xla_threads.ENV_VAR, raising=False)
+    assert xla_threads.requested_threads() == 1
+    monkeypatch.setenv(xla_threads.ENV_VAR, "3")
+    assert xla_threads.requested_threads() == 3
+    monkeypatch.setenv(xla_threads.ENV_VAR, "ALL")
+    assert xla_threads.requested_threads() is None
+    for bad in ("0", "-2", "two", ""):
+        monkeypatch.setenv(xla_threads.ENV_VAR, bad)
+        with pytest.raises(ValueError, match="DPGCORE_XLA_THREADS must be an integer >= 1 or 'all'"):
+            xla_threads.requested_threads()
 
 
 @pytest.mark.parametrize("workers", [1, 2])

@@ -8,13 +8,15 @@ Everything here is float32, although the theory modules turn JAX's x64 switch on
 
 Importing this package turns on JAX's persistent compilation cache (one setting,
 ``DPGCORE_COMPILE_CACHE``: see :mod:`dpgcore.rl.compile_cache`), so every process
-that trains reuses what an earlier one compiled.
+that trains reuses what an earlier one compiled, and starts JAX's CPU backend with
+one compute thread (``DPGCORE_XLA_THREADS``: see :mod:`dpgcore.rl.xla_threads`).
 """
 
 from dpgcore import _float64  # noqa: F401  (the switch is global; rl stays float32 by explicit dtypes)
-from dpgcore.rl import compile_cache
+from dpgcore.rl import compile_cache, xla_threads
 
 compile_cache.enable()
+xla_threads.limit()
 
 from dpgcore.rl.agent import AgentConfig, AgentState, agent_init, ddpg_config, td3_config, update, update_many, with_student_code
 from dpgcore.rl.envs import SUPPORTED_ENVS, make_env
