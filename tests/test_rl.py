@@ -328,3 +328,19 @@ def test_map_in_processes_keeps_the_order_of_the_jobs_with_one_or_two_workers():
     assert map_in_processes(math.sqrt, [9.0, 1.0, 4.0], workers=2) == [3.0, 1.0, 2.0]
     assert map_in_processes(math.sqrt, [9.0, 1.0], workers=1) == [3.0, 1.0]
     assert records_by_name([("b", 1), ("a", 2), ("b", 3)], ["a", "b"]) == {"a": [2], "b": [1, 3]}
+
+
+def test_monte_carlo_returns_are_the_same_from_reused_environments():
+    env_id = "InvertedPendulum-v5"
+    state = rl.agent_init(jax.random.key(1), 4, 1, [-3.0], [3.0], rl.ddpg_config())
+    actor = networks.host_params(state.actor)
+    scale, offset = np.asarray(state.action_scale), np.asarray(state.action_offset)
+    rng = np.random.default_rng(4)
+    starts = [rng.normal(0.0, 0.05, (3, 4)) for _ in range(2)]
+    reused = [envs.make_env(env_id) for _ in range(3)]
+    for start in starts:  # the second call finds the environments where the first left them
+        fresh = values.monte_carlo_returns(env_id, actor, scale, offset, start, gamma=0.99, horizon=60)
+        again = values.monte_carlo_returns(env_id, actor, scale, offset, start, gamma=0.99, horizon=60, envs=reused)
+        assert np.array_equal(fresh, again)  # bit for bit: each environment is reset before it is put in its state
+    with pytest.raises(ValueError, match=r"envs must hold at least one environment per state \(3\), got 2"):
+        values.monte_carlo_returns(env_id, actor, scale, offset, starts[0], gamma=0.99, horizon=5, envs=reused[:2])

@@ -206,6 +206,16 @@ def test_read_syllabus_finds_columns_by_name_and_keeps_pipes_in_code(tmp_path):
     assert rows[1].number == "later" and len(rows) == 2
 
 
+def test_course_build_starts_the_longest_notebooks_first(tmp_path):
+    path = tmp_path / "syllabus.md"
+    path.write_text("| # | notebook | time |\n| --- | --- | --- |\n| 00 | short | 5 s |\n| 01 | long | 60 s |\n"
+                    "| 02 | middle | 12.5 s |\n| 03 | untimed | a minute |\n")
+    names = ["00-short.ipynb", "01-long.ipynb", "02-middle.ipynb", "03-untimed.ipynb", "04-new.ipynb"]
+    order = build.longest_first([tmp_path / n for n in reversed(names)], syllabus=path)
+    # no time in seconds (a new notebook, or prose): it may be long, so it starts first, in name order
+    assert [p.name for p in order] == ["03-untimed.ipynb", "04-new.ipynb", "01-long.ipynb", "02-middle.ipynb", "00-short.ipynb"]
+
+
 def test_build_site_works_from_relative_paths(tmp_path, monkeypatch):
     # `make site` passes build/course: every path Sphinx reads from conf.py must still resolve
     (tmp_path / "b" / "course").mkdir(parents=True)

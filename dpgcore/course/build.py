@@ -7,6 +7,7 @@ pages, navigation and offline math; nothing in ``build/`` is committed.
 
 from __future__ import annotations
 
+import re
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -16,8 +17,9 @@ import nbformat
 
 from dpgcore import _files
 from dpgcore.course import paths
+from dpgcore.course.syllabus import read_syllabus
 
-__all__ = ["BuiltNotebook", "execute_notebook", "build"]
+__all__ = ["BuiltNotebook", "execute_notebook", "build", "longest_first"]
 
 
 class BuiltNotebook(NamedTuple):
@@ -45,12 +47,30 @@ def execute_notebook(path, out_dir, timeout: int = 600) -> BuiltNotebook:
     return BuiltNotebook(path.name, not error, seconds, error)
 
 
+def longest_first(notebooks, syllabus=None) -> list[Path]:
+    """``notebooks`` in the order to start them: longest first by the syllabus's time column.
+
+    With two at a time, the short notebooks then fill the gaps at the end, instead of
+    a long one starting last and running alone. A notebook the syllabus gives no time
+    in seconds for (``"46 s"``) counts as the longest; ties keep the name order.
+    """
+    syllabus = Path(syllabus) if syllabus is not None else (paths.project_root() or Path(".")) / "course" / "syllabus.md"
+    seconds = {}
+    for row in read_syllabus(syllabus)[1]:
+        found = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*s\s*", row.time)
+        if found:
+            seconds[f"{row.number}-{row.notebook}"] = float(found.group(1))
+    notebooks = sorted(Path(p) for p in notebooks)
+    return sorted(notebooks, key=lambda p: -seconds.get(p.stem, float("inf")))
+
+
 def build(masters=None, out=None, jobs: int = 2) -> list[BuiltNotebook]:
-    """Execute every master in ``masters`` (``jobs`` at a time) into ``out`` (defaults: the project's)."""
+    """Execute every master in ``masters`` (``jobs`` at a time, :func:`longest_first`) into ``out``; results in name order."""
     masters, out = paths.masters_dir(masters), paths.build_dir(out)
     _files.writable_dir(out, "out")  # before an hour of notebooks, not after
-    notebooks = sorted(masters.glob("*.ipynb"))
+    notebooks = longest_first(masters.glob("*.ipynb"))
     if not notebooks:
         raise ValueError(f"no master notebooks in {masters}; pass --masters PATH")
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
-        return list(pool.map(execute_notebook, notebooks, [out] * len(notebooks)))
+        results = list(pool.map(execute_notebook, notebooks, [out] * len(notebooks)))
+    return sorted(results, key=lambda r: r.name)

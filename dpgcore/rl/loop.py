@@ -210,6 +210,7 @@ def train(env_id: str, agent_config: AgentConfig, config: TrainConfig = TrainCon
         from dpgcore.rl.values import value_estimates
 
         record["q_estimates"], record["mc_returns"] = [], []
+        value_envs = [make_env(env_id) for _ in range(config.value_states)]  # made once, not at every evaluation
     eval_seconds, n_updates, pending, step = 0.0, 0, None, 0
     obs, _ = env.reset(seed=seed)
     explore.reset(state.actor)
@@ -253,7 +254,7 @@ def train(env_id: str, agent_config: AgentConfig, config: TrainConfig = TrainCon
             record["eval_return_std"].append(float(returns.std()))
             if config.value_states:
                 q_hat, mc = value_estimates(env_id, state, buffer, config.value_states, agent_config.gamma, diagnostics_rng,
-                                            horizon=config.value_horizon)
+                                            horizon=config.value_horizon, envs=value_envs)
                 record["q_estimates"].append(float(np.mean(q_hat)))
                 record["mc_returns"].append(float(np.mean(mc)))
             now = time.perf_counter()
@@ -277,7 +278,7 @@ def train(env_id: str, agent_config: AgentConfig, config: TrainConfig = TrainCon
     done = compile_cache.compile_stats()
     record.update({name: done[name] - compiled[name] for name in done})
     env.close()
-    for e in eval_envs:
+    for e in eval_envs + (value_envs if config.value_states else []):
         e.close()
     return TrainResult(record, state, buffer)
 

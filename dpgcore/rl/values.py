@@ -23,9 +23,17 @@ from dpgcore.rl.replay import ReplayBuffer
 __all__ = ["value_estimates", "monte_carlo_returns"]
 
 
-def monte_carlo_returns(env_id: str, actor_np, action_scale, action_offset, sim_states: np.ndarray, gamma: float, horizon: int = 500) -> np.ndarray:
-    """Discounted returns of the deterministic policy from each simulator state, ``(len(sim_states),)``."""
-    envs = [make_env(env_id) for _ in sim_states]
+def monte_carlo_returns(env_id: str, actor_np, action_scale, action_offset, sim_states: np.ndarray, gamma: float, horizon: int = 500,
+                        envs=None) -> np.ndarray:
+    """Discounted returns of the deterministic policy from each simulator state, ``(len(sim_states),)``.
+
+    ``envs``: optional environments to reuse, at least one per state (each is reset before it is
+    put in its state, so reuse changes no number); without it, new ones are made and closed.
+    """
+    own = envs is None
+    envs = [make_env(env_id) for _ in sim_states] if own else list(envs)[: len(sim_states)]
+    if len(envs) < len(sim_states):
+        raise ValueError(f"envs must hold at least one environment per state ({len(sim_states)}), got {len(envs)}")
     obs = []
     for env, s in zip(envs, sim_states):
         env.reset(seed=0)
@@ -45,20 +53,24 @@ def monte_carlo_returns(env_id: str, actor_np, action_scale, action_offset, sim_
         discount *= gamma
         if not alive.any():
             break
-    for env in envs:
-        env.close()
+    if own:
+        for env in envs:
+            env.close()
     return returns
 
 
 def value_estimates(env_id: str, state: AgentState, buffer: ReplayBuffer, n_states: int, gamma: float,
-                    rng: np.random.Generator, horizon: int = 500) -> tuple[np.ndarray, np.ndarray]:
-    """``(critic, monte_carlo)``: the first critic's Q(s, mu(s)) and the Monte Carlo value at ``n_states`` replay states."""
+                    rng: np.random.Generator, horizon: int = 500, envs=None) -> tuple[np.ndarray, np.ndarray]:
+    """``(critic, monte_carlo)``: the first critic's Q(s, mu(s)) and the Monte Carlo value at ``n_states`` replay states.
+
+    ``envs``: optional ``n_states`` environments for the rollouts to reuse (see :func:`monte_carlo_returns`).
+    """
     if buffer.sim_state.shape[1] == 0:
         raise ValueError(f"{env_id}: the replay buffer holds no simulator states, so no Monte Carlo rollouts can start from them")
     idx = rng.integers(0, buffer.size, n_states)
     q = np.asarray(_policy_q(state.actor, state.critic, buffer.obs[idx], state.action_scale, state.action_offset))
     mc = monte_carlo_returns(env_id, host_params(state.actor), np.asarray(state.action_scale), np.asarray(state.action_offset),
-                             buffer.sim_state[idx], gamma, horizon)
+                             buffer.sim_state[idx], gamma, horizon, envs=envs)
     return q, mc
 
 
