@@ -344,3 +344,32 @@ def test_monte_carlo_returns_are_the_same_from_reused_environments():
         assert np.array_equal(fresh, again)  # bit for bit: each environment is reset before it is put in its state
     with pytest.raises(ValueError, match=r"envs must hold at least one environment per state \(3\), got 2"):
         values.monte_carlo_returns(env_id, actor, scale, offset, starts[0], gamma=0.99, horizon=5, envs=reused[:2])
+
+
+def test_mujoco_envs_step_without_the_profiling_timer_and_with_the_same_physics():
+    import time
+
+    import mujoco
+
+    env = envs.make_env("InvertedDoublePendulum-v5")
+    env.reset(seed=3)
+    base = env.unwrapped
+    start = envs.sim_state(env) + 0.05  # away from rest, so the pendulum moves
+
+    def trajectory():
+        env.reset(seed=3)  # zeroes data.timer
+        envs.set_sim_state(env, start)
+        states = []
+        for _ in range(60):
+            mujoco.mj_step(base.model, base.data, nstep=base.frame_skip)
+            states.append(envs.sim_state(env))
+        return np.array(states), base.data.timer[mujoco.mjtTimer.mjTIMER_STEP].duration
+
+    without, untimed = trajectory()
+    mujoco.set_mjcb_time(time.perf_counter)  # a timer again, as the bindings install one
+    try:
+        timed_states, timed = trajectory()
+    finally:
+        mujoco.set_mjcb_time(None)
+    assert untimed == 0.0 and timed > 0.0
+    assert np.array_equal(without, timed_states)  # bit for bit: the timer only fills data.timer

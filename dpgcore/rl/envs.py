@@ -3,6 +3,13 @@
 Besides making an environment with a clear error for an unknown id or a
 discrete action space, this module reads and writes the simulator state, so a
 Monte Carlo rollout can start from a state stored in the replay buffer.
+
+MuJoCo's Python bindings install a profiling timer (``mjcb_time``) that MuJoCo's C
+library leaves unset: every stage of every step then reads the clock, which on this
+machine made InvertedPendulum's step 17 us instead of 11 and InvertedDoublePendulum's
+36 instead of 26. The timer only fills ``data.timer``, so :func:`make_env` puts
+MuJoCo's own defaults back (``mujoco.mj_resetCallbacks``) once, unless a callback was
+set from Python: the physics is bit for bit the same (a test), ``data.timer`` stays 0.
 """
 
 from __future__ import annotations
@@ -32,6 +39,8 @@ def make_env(env_id: str, **kwargs) -> gym.Env:
     if env_id not in gym.registry:
         raise ValueError(f"unknown environment {env_id!r}; the course supports {', '.join(SUPPORTED_ENVS)}")
     env = gym.make(env_id, **kwargs)
+    if hasattr(env.unwrapped, "model"):
+        _drop_profiling_timer()
     if not isinstance(env.action_space, gym.spaces.Box):
         env.close()
         raise ValueError(
@@ -39,6 +48,22 @@ def make_env(env_id: str, **kwargs) -> gym.Env:
             f"for example {SUPPORTED_ENVS[0]}"
         )
     return env
+
+
+_timer_dropped = False
+
+
+def _drop_profiling_timer() -> None:
+    """Once per process: MuJoCo's default callbacks (no timer) in place of the bindings', if none was set from Python."""
+    global _timer_dropped
+    if _timer_dropped:
+        return
+    import mujoco
+
+    _timer_dropped = True
+    getters = [getattr(mujoco, name) for name in dir(mujoco) if name.startswith("get_mjcb_")]
+    if all(get() is None for get in getters):  # resetting would also drop a callback someone set on purpose
+        mujoco.mj_resetCallbacks()
 
 
 def sim_state(env: gym.Env) -> np.ndarray | None:
