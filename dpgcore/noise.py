@@ -243,10 +243,26 @@ def displacement_variance(process, n_steps: int, dt: float, order: int = 1, meth
         raise ValueError(f"order must be 1 (integrator) or 2 (point mass), got {order}")
     dt = _positive(dt, "dt")
     T = int(n_steps)
-    w = np.full(T, dt) if order == 1 else (T - np.arange(T)) * dt**2
     cov = process.autocovariance(np.arange(T), method)
-    overlap = np.correlate(w, w, mode="full")[T - 1 :]  # sum_i w_i w_{i+k}
+    overlap = _weight_overlap(T, dt, order)
     return float(cov[0] * overlap[0] + 2 * np.sum(cov[1:] * overlap[1:]))
+
+
+def _weight_overlap(T: int, dt: float, order: int) -> np.ndarray:
+    r""":math:`\sum_i w_i w_{i+k}` for ``k = 0 .. T-1``, from sums of integers (O(T), not a correlation's O(T^2)).
+
+    Integrator: :math:`dt^2 (T - k)`. Point mass, with :math:`u = T - i`:
+    :math:`dt^4 \sum_{u=k+1}^{T} u (u - k) = dt^4 \big[\sum u^2 - k \sum u\big]`; the sums are exact in int64
+    while :math:`T(T+1)(2T+1) < 2^{63}` (T up to about 1.6 million).
+    """
+    k = np.arange(T, dtype=np.int64)
+    if order == 1:
+        return (T - k) * dt**2
+    if T >= 1_600_000:
+        raise ValueError(f"n_steps must be below 1,600,000 for the point mass (exact int64 sums), got {T}")
+    sum_u = (T * (T + 1) - k * (k + 1)) // 2
+    sum_u2 = (T * (T + 1) * (2 * T + 1) - k * (k + 1) * (2 * k + 1)) // 6
+    return (sum_u2 - k * sum_u) * dt**4
 
 
 # ---------------------------------------------------------------- parameter-space noise

@@ -97,6 +97,16 @@ def test_displacement_variance_closed_form_matches_simulation(order):
     assert abs(simulated / exact - 1) < 4 * np.sqrt(2 / n_paths)  # 4 standard errors of a variance
 
 
+@pytest.mark.parametrize("order", [1, 2])
+def test_displacement_variance_equals_the_double_sum_over_the_weights(order):
+    ou, T, dt = noise.OrnsteinUhlenbeck(0.4, 0.3, 0.05), 157, 0.05
+    w = np.full(T, dt) if order == 1 else (T - np.arange(T)) * dt**2  # y_T = sum_t w_t x_t
+    lags = np.abs(np.subtract.outer(np.arange(T), np.arange(T)))
+    direct = float(w @ np.asarray(ou.autocovariance(lags.ravel())).reshape(T, T) @ w)
+    # the closed form sums T lags of integer-exact weight overlaps, the direct form T^2 terms: ~1e-15 apart
+    assert noise.displacement_variance(ou, T, dt, order) == pytest.approx(direct, rel=1e-12)
+
+
 def test_ou_wanders_hundreds_of_times_further_than_iid_noise_of_equal_variance():
     ou = noise.OrnsteinUhlenbeck(0.15, 0.2, 1e-2)
     iid = noise.GaussianNoise(ou.stationary_std)
