@@ -20,8 +20,10 @@ course: $(STAMP)
 site: $(STAMP)
 	$(BIN)/dpg-course site --out build/course
 
+# JOBS masters run side by side, so each trains its runs one after another (DPGCORE_WORKERS=1): no more
+# trainers than cores, and the same numbers (dpgcore/settings.py)
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(JOBS) --nbmake --nbmake-timeout=300 --durations=30 -rfE tests course/masters
+	DPGCORE_WORKERS=$${DPGCORE_WORKERS:-1} $(BIN)/python -m pytest -n $(JOBS) --nbmake --nbmake-timeout=300 --durations=30 -rfE tests course/masters
 
 # As root (containers, cloud notebooks) JupyterLab refuses to start without --allow-root.
 lab: $(STAMP)

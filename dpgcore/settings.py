@@ -2,11 +2,18 @@
 
 ``DPGCORE_SCALE`` (default 1) multiplies the labs' budgets (steps, seeds), so a
 student with time to spare can run the full curves with the same notebook.
+``DPGCORE_WORKERS`` (default: one per CPU this process may use) is how many
+training runs go at once in fresh processes (``rl.train_many`` and the labs built
+on it); ``1`` trains one run after another in the calling process. ``make course``
+sets it for each notebook it runs, so two notebooks at once do not start four
+trainers on two cores.
 """
 
 import os
 
-__all__ = ["scale", "scaled"]
+__all__ = ["scale", "scaled", "workers", "workers_per_job", "WORKERS_VAR"]
+
+WORKERS_VAR = "DPGCORE_WORKERS"
 
 
 def scale() -> float:
@@ -24,3 +31,27 @@ def scale() -> float:
 def scaled(budget: int, minimum: int = 1) -> int:
     """``budget`` times :func:`scale`, rounded, at least ``minimum``."""
     return max(minimum, int(round(budget * scale())))
+
+
+def _cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def workers_per_job(jobs: int) -> int:
+    """Training runs at once for each of ``jobs`` notebooks run side by side: the CPUs shared out, at least 1."""
+    return max(1, _cpus() // max(1, int(jobs)))
+
+
+def workers() -> int:
+    """The value of ``DPGCORE_WORKERS``: a positive integer; when unset, the CPUs this process may run on."""
+    raw = os.environ.get(WORKERS_VAR)
+    if raw is None:
+        return _cpus()
+    try:
+        value = int(raw)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise ValueError(f"{WORKERS_VAR} must be a positive integer (training runs at once), got {raw!r}; "
+                         "unset it for one per CPU")
+    return value

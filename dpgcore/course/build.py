@@ -7,6 +7,8 @@ pages, navigation and offline math; nothing in ``build/`` is committed.
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 import re
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -15,7 +17,7 @@ from typing import NamedTuple
 
 import nbformat
 
-from dpgcore import _files
+from dpgcore import _files, settings
 from dpgcore.course import paths
 from dpgcore.course.syllabus import read_syllabus
 
@@ -64,13 +66,27 @@ def longest_first(notebooks, syllabus=None) -> list[Path]:
     return sorted(notebooks, key=lambda p: -seconds.get(p.stem, float("inf")))
 
 
+def _share_cores(workers: str) -> None:
+    """In each notebook's process (its kernel inherits it): train ``workers`` runs at once, unless the user chose."""
+    os.environ.setdefault(settings.WORKERS_VAR, workers)
+
+
 def build(masters=None, out=None, jobs: int = 2) -> list[BuiltNotebook]:
-    """Execute every master in ``masters`` (``jobs`` at a time, :func:`longest_first`) into ``out``; results in name order."""
+    """Execute every master in ``masters`` (``jobs`` at a time, :func:`longest_first`) into ``out``; results in name order.
+
+    The CPUs are shared out: each notebook trains ``cpus // jobs`` runs at once (at least one;
+    ``DPGCORE_WORKERS`` if set), so ``jobs`` labs do not start ``jobs`` times as many trainers as
+    there are cores. Training runs give the same numbers however many go at once.
+    """
     masters, out = paths.masters_dir(masters), paths.build_dir(out)
     _files.writable_dir(out, "out")  # before an hour of notebooks, not after
     notebooks = longest_first(masters.glob("*.ipynb"))
     if not notebooks:
         raise ValueError(f"no master notebooks in {masters}; pass --masters PATH")
-    with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
+    jobs = max(1, jobs)
+    workers = str(settings.workers_per_job(jobs))
+    # spawned, not forked: a caller that has imported JAX (a test, a notebook) has threads a fork would copy mid-state
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_share_cores, initargs=(workers,)) as pool:
         results = list(pool.map(execute_notebook, notebooks, [out] * len(notebooks)))
     return sorted(results, key=lambda r: r.name)

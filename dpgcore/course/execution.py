@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import nbformat
 
+from dpgcore import settings
 from dpgcore.course import scan
 from dpgcore.course.release import check_cell_exercise
 from dpgcore.course.submission import (STATUSES, GradeRow, check_timeout, is_check, master_exercises,
@@ -224,6 +225,9 @@ def run_nbmake(work: Path, targets: list[str], jobs: int, timeout: int) -> dict[
     report.unlink(missing_ok=True)
     environment = dict(os.environ)
     environment.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    # notebooks side by side share the cores: each trains cpus // parallel runs at once (DPGCORE_WORKERS)
+    parallel = min(jobs, len(targets)) if jobs > 1 else 1
+    environment.setdefault(settings.WORKERS_VAR, str(settings.workers_per_job(parallel)))
     process = subprocess.Popen(
         _nbmake_command(work, targets, jobs, timeout, report), cwd=work, env=environment,
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, preexec_fn=_death_signal(),

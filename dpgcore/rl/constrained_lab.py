@@ -32,7 +32,7 @@ def _constrained_job(job):
     return name, record
 
 
-def train_with_zero_gradient(env_id: str, agents: dict, config, seeds, workers: int = 2, n_states: int = 2000) -> dict:
+def train_with_zero_gradient(env_id: str, agents: dict, config, seeds, workers: int | None = None, n_states: int = 2000) -> dict:
     """Like :func:`dpgcore.rl.train_many`, and each record also holds, for its final agent on ``n_states``
     replay states: ``zero_gradient_fraction`` (the DPG through the projection layer is exactly zero) and
     ``raw_outside_fraction`` (the raw actor output is outside the set, so the projection is active).

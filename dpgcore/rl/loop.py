@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from dpgcore import noise
+from dpgcore import noise, settings
 from dpgcore import _validate
 from dpgcore.rl import compile_cache
 from dpgcore.rl.agent import AgentConfig, AgentState, _agent_init, check_action_bounds, update_many
@@ -336,11 +336,13 @@ def _train_job(indexed_job):
     return index, name, train(env_id, agent_config, config, seed=seed, algo=name).record
 
 
-def map_in_processes(fn, jobs: list, workers: int = 2) -> list:
+def map_in_processes(fn, jobs: list, workers: int | None = None) -> list:
     """``[fn(job) for job in jobs]``, ``workers`` at a time in fresh (spawned) processes, in the order of ``jobs``.
 
-    ``fn`` must be a module-level function (it is pickled); ``workers <= 1`` runs here, one job after another.
+    ``fn`` must be a module-level function (it is pickled); ``workers <= 1`` runs here, one job after another;
+    None takes :func:`dpgcore.settings.workers` (``DPGCORE_WORKERS``, or one per CPU).
     """
+    workers = settings.workers() if workers is None else workers
     if workers <= 1:
         return [fn(job) for job in jobs]
     import multiprocessing as mp
@@ -357,14 +359,15 @@ def records_by_name(results, names) -> dict:
     return runs
 
 
-def train_many(env_id: str, agents: dict, config: TrainConfig, seeds, workers: int = 2, progress: bool = True) -> dict:
+def train_many(env_id: str, agents: dict, config: TrainConfig, seeds, workers: int | None = None, progress: bool = True) -> dict:
     """Train every agent of ``agents`` on every seed, ``workers`` runs at a time.
 
     ``agents`` maps a name to an :class:`AgentConfig`, or to an ``(AgentConfig, TrainConfig)``
     pair that replaces ``config`` for that entry (to compare exploration schemes, say).
 
-    Runs go to fresh processes (one per core), so two seeds train at once on a
-    2-core laptop. With ``progress``, prints a line as each run finishes (its final
+    Runs go to fresh processes, ``workers`` of them (None: :func:`dpgcore.settings.workers`, one
+    per CPU unless ``DPGCORE_WORKERS`` says otherwise), so two seeds train at once on a 2-core
+    laptop; ``workers=1`` trains here, one run after another, with the same numbers. With ``progress``, prints a line as each run finishes (its final
     mean return and seconds), which JupyterLab and nbmake's logs show alike.
     Returns name -> list of records, in the order of ``seeds``.
     """
@@ -378,6 +381,7 @@ def train_many(env_id: str, agents: dict, config: TrainConfig, seeds, workers: i
         jobs += [(env_id, agent, _replace(run_config, progress=False), int(seed), name) for seed in seeds]
     results = [None] * len(jobs)
     started = time.perf_counter()
+    workers = settings.workers() if workers is None else workers
 
     def report(done: int, item):
         index, name, record = item

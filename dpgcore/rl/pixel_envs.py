@@ -141,7 +141,7 @@ def _train_job(job):
     return name, train(env_id, agent_config, config, seed=seed, algo=name, obs_wrapper=spec).record
 
 
-def train_observations(env_id: str, agent_config, config, seeds, specs: dict, workers: int = 2) -> dict:
+def train_observations(env_id: str, agent_config, config, seeds, specs: dict, workers: int | None = None) -> dict:
     """Train the same agent on every observation of ``specs`` (name -> :class:`ObservationSpec` or None for the
     state) and every seed, ``workers`` runs at a time in fresh processes. Returns name -> list of records."""
     from dataclasses import replace
