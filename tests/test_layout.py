@@ -15,7 +15,7 @@ from conftest import ROOT
 
 PACKAGE = ROOT / "dpgcore"
 THEORY = {"gradcheck", "tabular", "lqr", "noise", "overestimation", "constraints", "searchmimic", "distributional",
-          "pixels", "settings", "_float64", "_validate"}
+          "pixels", "_float64", "_validate"}
 MAX_MODULE_LINES = 460  # "about 450": one idea per module
 
 
@@ -42,7 +42,8 @@ def _room(module: str) -> str:
     top = module.split(".")[1] if "." in module else ""
     if top in ("", "__main__"):
         return "package"
-    if top in ("_files", "_cluster"):  # atomic writes, Dask connections: plain Python, the floor every room stands on
+    # atomic writes, Dask connections, settings read from the environment: plain Python, the floor every room stands on
+    if top in ("_files", "_cluster", "settings"):
         return "base"
     return "theory" if top in THEORY else top
 

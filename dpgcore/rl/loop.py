@@ -367,8 +367,9 @@ def train_many(env_id: str, agents: dict, config: TrainConfig, seeds, workers: i
 
     Runs go to fresh processes, ``workers`` of them (None: :func:`dpgcore.settings.workers`, one
     per CPU unless ``DPGCORE_WORKERS`` says otherwise), so two seeds train at once on a 2-core
-    laptop; ``workers=1`` trains here, one run after another, with the same numbers. With ``progress``, prints a line as each run finishes (its final
-    mean return and seconds), which JupyterLab and nbmake's logs show alike.
+    laptop; ``workers=1`` trains here, one run after another, with the same numbers. With
+    ``progress``, prints a line as each run finishes (its final mean return and seconds), which
+    JupyterLab and nbmake's logs show alike.
     Returns name -> list of records, in the order of ``seeds``.
     """
     import multiprocessing as mp
