@@ -56,9 +56,9 @@ def longest_first(notebooks, syllabus=None) -> list[Path]:
     a long one starting last and running alone. A notebook the syllabus gives no time
     in seconds for (``"46 s"``) counts as the longest; ties keep the name order.
     """
-    syllabus = Path(syllabus) if syllabus is not None else (paths.project_root() or Path(".")) / "course" / "syllabus.md"
+    syllabus = paths.syllabus_file(syllabus)
     seconds = {}
-    for row in read_syllabus(syllabus)[1]:
+    for row in read_syllabus(syllabus)[1] if syllabus is not None else []:
         found = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*s\s*", row.time)
         if found:
             seconds[f"{row.number}-{row.notebook}"] = float(found.group(1))

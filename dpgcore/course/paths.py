@@ -43,6 +43,14 @@ def notebooks_dir(given=None) -> Path:
     return Path(given) if given is not None else _under_root("notebooks")
 
 
+def syllabus_file(given=None) -> Path | None:
+    """``given`` if set, else the project's ``course/syllabus.md``; None outside a checkout (a missing syllabus is allowed)."""
+    if given is not None:
+        return Path(given)
+    root = project_root()
+    return None if root is None else root / "course" / "syllabus.md"
+
+
 def build_dir(given=None) -> Path:
     """``given`` if set, else the project's ``build/course``."""
     return Path(given) if given is not None else _under_root("build", "course")

@@ -300,11 +300,9 @@ def build_site(executed=None, out=None, syllabus=None, student=None, masters=Non
             f"executed must hold executed notebooks NN-topic.ipynb, found none in {executed}; "
             "run `make course` (or `dpg-course course`) first"
         )
-    if syllabus is None and root is not None:
-        syllabus = root / "course" / "syllabus.md"
+    syllabus = paths.syllabus_file(syllabus)
     if student is None and root is not None:
         student = root / "notebooks"
-    syllabus = Path(syllabus) if syllabus is not None else None
     student = Path(student) if student is not None else None
     mathjax = mathjax_dir()
 

@@ -186,6 +186,7 @@ def train(env_id: str, agent_config: AgentConfig, config: TrainConfig = TrainCon
         if config.value_states:
             raise ValueError("value_states needs the state observation; set it to 0 when training with obs_wrapper")
         env, eval_envs = obs_wrapper(env), [obs_wrapper(e) for e in eval_envs]
+    value_envs = [make_env(env_id) for _ in range(config.value_states)]  # Monte Carlo rollouts: made once, not per evaluation
     obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
     low, high = env.action_space.low.astype(np.float32), env.action_space.high.astype(np.float32)
     check_action_bounds(low, high, action_dim)
@@ -210,7 +211,6 @@ def train(env_id: str, agent_config: AgentConfig, config: TrainConfig = TrainCon
         from dpgcore.rl.values import value_estimates
 
         record["q_estimates"], record["mc_returns"] = [], []
-        value_envs = [make_env(env_id) for _ in range(config.value_states)]  # made once, not at every evaluation
     eval_seconds, n_updates, pending, step = 0.0, 0, None, 0
     obs, _ = env.reset(seed=seed)
     explore.reset(state.actor)
@@ -278,7 +278,7 @@ def train(env_id: str, agent_config: AgentConfig, config: TrainConfig = TrainCon
     done = compile_cache.compile_stats()
     record.update({name: done[name] - compiled[name] for name in done})
     env.close()
-    for e in eval_envs + (value_envs if config.value_states else []):
+    for e in eval_envs + value_envs:
         e.close()
     return TrainResult(record, state, buffer)
 
