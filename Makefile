@@ -1,16 +1,20 @@
-# Every target installs into .venv on first use, and again when pyproject.toml changes.
+# Every target installs into .venv on first use, and again when pyproject.toml or requirements.lock changes.
+# requirements.lock pins every package to the version the suite last passed with (`make lock` writes it);
+# `make test-latest` runs the suite on the newest releases instead, in .venv-latest.
 PYTHON ?= python3
-VENV   := .venv
+VENV   ?= .venv
+LOCK   ?= requirements.lock
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 JOBS   ?= 2
 SUBMISSIONS ?= submissions
+PIP    := $(BIN)/python -m pip install --quiet --disable-pip-version-check
 
-.PHONY: course site test lab release grade bench clean
+.PHONY: course site test test-latest lock lab release grade bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e .
+	$(PIP) $(if $(LOCK),-c $(LOCK),--upgrade --upgrade-strategy eager) -e .
 	touch $@
 
 course: $(STAMP)
@@ -24,6 +28,16 @@ site: $(STAMP)
 # trainers than cores, and the same numbers (dpgcore/settings.py)
 test: $(STAMP)
 	DPGCORE_WORKERS=$${DPGCORE_WORKERS:-1} $(BIN)/python -m pytest -n $(JOBS) --nbmake --nbmake-timeout=300 --durations=30 -rfE tests course/masters
+
+# the same suite on the newest release of every dependency (no lock), so a breaking release shows here first
+test-latest:
+	rm -f .venv-latest/.installed-stamp
+	$(MAKE) test VENV=.venv-latest LOCK=
+
+# requirements.lock again from pyproject.toml's ranges: the newest versions PyPI has today (uv, from PyPI)
+lock: $(STAMP)
+	$(PIP) uv
+	$(BIN)/uv pip compile pyproject.toml --python-version 3.11 --quiet --upgrade --custom-compile-command "make lock" -o $(LOCK)
 
 # As root (containers, cloud notebooks) JupyterLab refuses to start without --allow-root.
 lab: $(STAMP)

@@ -84,20 +84,83 @@ def test_project_reacher_satisfies_the_kkt_conditions(slab, radius2):
         assert np.max(np.abs(A @ lam - residual)) <= 1e-12 * max(1.0, np.linalg.norm(xi))
 
 
-def test_project_reacher_agrees_with_a_general_qp_solver():
-    # scipy's SLSQP on min |y - x|^2 s.t. the three smooth constraints; a generic solver reaches ~1e-9, not 1e-16
+def _kkt_reference(x, slab, radius2):
+    """The projection by the KKT conditions alone, for one point: no nearest-feasible rule, no library code.
+
+    min |y - x|^2 s.t. g1 = y1 + y2 - s <= 0, g2 = -(y1 + y2) - s <= 0, g3 = |y|^2 - r^2 <= 0 is convex with
+    linearly independent active gradients, so its unique KKT point is the projection. For each of the six
+    possible active sets ({}, {g1}, {g2}, {g3}, {g1, g3}, {g2, g3}) solve stationarity
+    x - y = sum_i lambda_i grad g_i(y) with the active g_i = 0, and keep the candidate that is feasible with
+    every multiplier >= 0. Returns (y, number of candidates that passed): exactly one must pass.
+    """
+    tol = 1e-12
+    ones = np.ones(2)
+    found = []
+
+    def accept(y, multipliers):
+        feasible = abs(y.sum()) <= slab * (1 + tol) and y @ y <= radius2 * (1 + tol)
+        if feasible and all(m >= -tol for m in multipliers):
+            found.append(y)
+
+    accept(x, [])
+    for sign in (1.0, -1.0):  # on a line y1 + y2 = sign * s: y = x - lambda * sign * (1, 1)
+        lam = sign * (x.sum() - sign * slab) / 2.0
+        accept(x - lam * sign * ones, [lam])
+    norm = np.sqrt(x @ x)  # on the circle: x - y = 2 mu y, so y = x / (1 + 2 mu), |y| = r
+    if norm > 0:
+        accept(np.sqrt(radius2) * x / norm, [(norm / np.sqrt(radius2) - 1.0) / 2.0])
+    for sign in (1.0, -1.0):  # on a line and the circle: y = (sign s / 2)(1, 1) + t (1, -1), |y|^2 = r^2
+        t_abs = np.sqrt((radius2 - slab * slab / 2.0) / 2.0)
+        for t in (t_abs, -t_abs):
+            y = sign * slab / 2.0 * ones + t * np.array([1.0, -1.0])
+            # x - y = lambda sign (1, 1) + mu 2 y: two equations, two multipliers
+            lam, mu = np.linalg.solve(np.stack([sign * ones, 2.0 * y], 1), x - y)
+            accept(y, [lam, mu])
+    distinct = [y for i, y in enumerate(found) if all(np.max(np.abs(y - z)) > 1e-12 for z in found[:i])]
+    return (distinct[0] if distinct else None), len(distinct)
+
+
+def _qp_points():
     rng = np.random.default_rng(5)
-    x = np.concatenate([v[:25] for v in _region_samples(rng, 0.1, 0.02, 100).values()])
+    return np.concatenate([v[:25] for v in _region_samples(rng, 0.1, 0.02, 100).values()])
+
+
+@pytest.mark.parametrize("slab, radius2", SETS)
+def test_project_reacher_is_the_unique_kkt_point(slab, radius2):
+    # an exact reference by another route (multiplier signs, not distances); both are closed forms in float64,
+    # so they agree to rounding: 1e-12 of the set's size
+    rng = np.random.default_rng(11)
+    x = np.concatenate(list(_region_samples(rng, slab, radius2, 300).values()))
+    p = np.asarray(C.project_reacher(x, slab, radius2))
+    for xi, pi in zip(x, p):
+        ref, n_kkt = _kkt_reference(xi, slab, radius2)
+        assert n_kkt == 1, (xi, n_kkt)
+        assert np.max(np.abs(pi - ref)) <= 1e-12 * np.sqrt(radius2), (xi, pi, ref)
+
+
+def test_project_reacher_agrees_with_a_general_qp_solver_where_it_converges():
+    # scipy's SLSQP on min |y - x|^2 s.t. the three smooth constraints, compared only where it reports
+    # success (an iterative solver may stop short: scipy 1.17.1 at ftol 1e-16 stops 1.4e-7 from a corner with
+    # status 8). At ftol 1e-14 it converges on 102 of these 125 points, to 1.8e-8 at worst, so 1e-7; it must
+    # converge on most (a majority) of them, and the points it gives up on are checked by the exact KKT reference.
+    x = _qp_points()
     p = np.asarray(C.project_reacher(x))
     cons = [
         {"type": "ineq", "fun": lambda y: 0.1 - (y[0] + y[1]), "jac": lambda y: -np.ones(2)},
         {"type": "ineq", "fun": lambda y: 0.1 + (y[0] + y[1]), "jac": lambda y: np.ones(2)},
         {"type": "ineq", "fun": lambda y: 0.02 - y @ y, "jac": lambda y: -2 * y},
     ]
+    converged = 0
     for xi, pi in zip(x, p):
         res = optimize.minimize(lambda y: (y - xi) @ (y - xi), np.zeros(2), jac=lambda y: 2 * (y - xi),
-                                constraints=cons, method="SLSQP", options={"ftol": 1e-16, "maxiter": 500})
-        assert np.linalg.norm(res.x - pi) <= 1e-7, (xi, pi, res.x)
+                                constraints=cons, method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+        if res.success:
+            converged += 1
+            assert np.linalg.norm(res.x - pi) <= 1e-7, (xi, pi, res.x)
+        else:
+            ref, n_kkt = _kkt_reference(xi, 0.1, 0.02)
+            assert n_kkt == 1 and np.max(np.abs(pi - ref)) <= 1e-12 * np.sqrt(0.02), (xi, pi, ref, res.message)
+    assert converged > len(x) / 2, f"SLSQP converged on {converged} of {len(x)} points only"
 
 
 def test_projection_jacobian_is_exactly_zero_in_the_wedges_and_rank_one_on_the_faces():
