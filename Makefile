@@ -24,10 +24,11 @@ course: $(STAMP)
 site: $(STAMP)
 	$(BIN)/dpg-course site --out build/course
 
-# JOBS masters run side by side, so each trains its runs one after another (DPGCORE_WORKERS=1): no more
-# trainers than cores, and the same numbers (dpgcore/settings.py)
+# JOBS notebooks run side by side, so each trains its runs one after another (DPGCORE_WORKERS=1): no more
+# trainers than cores, and the same numbers (dpgcore/settings.py). The masters run once, graded as a
+# student's submission (tests/test_grading_masters.py), which also proves every cell of them runs.
 test: $(STAMP)
-	DPGCORE_WORKERS=$${DPGCORE_WORKERS:-1} $(BIN)/python -m pytest -n $(JOBS) --nbmake --nbmake-timeout=300 --durations=30 -rfE tests course/masters
+	DPGCORE_WORKERS=$${DPGCORE_WORKERS:-1} $(BIN)/python -m pytest -n $(JOBS) --nbmake --nbmake-timeout=300 --durations=30 -rfE tests
 
 # the same suite on the newest release of every dependency (no lock), so a breaking release shows here first
 test-latest:

@@ -475,3 +475,46 @@ def test_ctrl_c_during_grading_prints_one_line_and_exits_130(tmp_path):
     time.sleep(3)  # the kernel notices its parent is gone within a second or two
     left = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     assert str(work) not in left, "the nbmake run outlived the interrupted grader"
+
+
+_ATTRIBUTION_PROBE = '''
+import json, sys, tempfile
+from pathlib import Path
+import dpgcore.rl.envs as envs
+import dpgcore.checks
+# a library function that rebinds its own module's global, as rl.envs did before issue 24
+exec("def _flip_flag():\\n    global _probe_flag\\n    _probe_flag = True\\n", vars(envs))
+envs._probe_flag = False
+folder = Path(tempfile.mkdtemp())
+(folder / "key").write_bytes(b"k" * 32)
+plan = {"key_file": str(folder / "key"), "records_file": str(folder / "records"), "modules": ["dpgcore.rl.envs"],
+        "checks": {}, "cells": []}
+from dpgcore.course import integrity
+integrity.install(json.dumps(plan))
+out = {}
+envs._flip_flag()
+out["library"] = integrity._verify()
+out["noted"] = list(integrity._STATE.get("library_changes", []))
+envs.SOLVED_AT = dict(envs.SOLVED_AT)
+out["assigned"] = integrity._verify()
+vars(dpgcore.checks)["__doc__"] = "replaced"
+out["namespace"] = integrity._verify()
+out["records"] = [json.loads(line)["payload"]["kind"] for line in open(folder / "records")]
+print(json.dumps(out))
+'''
+
+
+def test_a_change_says_what_changed_and_whether_the_library_or_the_notebook_made_it():
+    # in a fresh process: the guard hooks the library's modules for good
+    done = subprocess.run([sys.executable, "-c", _ATTRIBUTION_PROBE], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    # the library's own `global` statement: not tampering, but noted (and signed into the records)
+    assert out["library"] == []
+    assert out["noted"] == ["dpgcore.rl.envs._probe_flag was replaced (bool -> bool) by the library's own "
+                            "dpgcore.rl.envs._flip_flag (a `global` statement) inside a call the cell made"]
+    assert "library_state" in out["records"]
+    # the notebook's assignment, and a write into the module's namespace: tampering, with the types
+    assert out["assigned"] == ["dpgcore.rl.envs.SOLVED_AT was replaced (dict -> dict) by the notebook's code (<module>)"]
+    assert out["namespace"][-1] == ("dpgcore.checks.__doc__ was replaced (str -> str) through the module's "
+                                    "namespace, by the notebook's code")

@@ -110,3 +110,21 @@ def test_import_dpgcore_loads_no_submodule_until_asked():
 def test_no_module_is_longer_than_one_idea():
     long = {m: n for m, p in MODULES.items() if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES}
     assert not long, f"modules over {MAX_MODULE_LINES} lines; split them by idea: {long}"
+
+
+def test_no_library_function_rebinds_a_module_global():
+    # The grading guard compares every dpgcore module attribute with its snapshot: a one-time flag or cache
+    # kept as a rebound global reads as a student's tampering and costs an honest notebook every point (issue
+    # 24). State the library changes lives in a holder bound once at import (functools.cache, a dict).
+    found = []
+    for module, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Global):
+                found.append(f"{module}:{node.lineno} global {', '.join(node.names)}")
+            if isinstance(node, (ast.Assign, ast.AugAssign, ast.Delete)):
+                targets = node.targets if isinstance(node, (ast.Assign, ast.Delete)) else [node.target]
+                for target in targets:
+                    if (isinstance(target, ast.Subscript) and isinstance(target.value, ast.Call)
+                            and isinstance(target.value.func, ast.Name) and target.value.func.id == "globals"):
+                        found.append(f"{module}:{node.lineno} globals()[...] assigned")
+    assert not found, "module globals rebound at run time (use a holder bound once): " + "; ".join(found)

@@ -1,7 +1,7 @@
 """Every released notebook fails at its exercises, each check on its own.
 
-The masters themselves run under nbmake (``make test`` passes course/masters
-to pytest --nbmake), which proves every check passes on the solutions.
+The masters themselves are graded as a student's submission (tests/test_grading_masters.py), which proves
+every cell runs and every check passes on the solutions.
 """
 
 import nbformat
@@ -29,7 +29,7 @@ def _errors(nb):
 @pytest.mark.parametrize("path", STUDENT_NOTEBOOKS, ids=lambda p: p.name)
 def test_released_notebook_fails_at_its_exercises_and_every_check_fails(path, monkeypatch):
     # The labs' training budgets do not affect whether a check fails; a tenth of them keeps the suite short.
-    # (The masters run at the default scale under nbmake.)
+    # (The masters run at the default scale, graded in tests/test_grading_masters.py.)
     monkeypatch.setenv("DPGCORE_SCALE", "0.1")
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=300, kernel_name="python3", allow_errors=True,

@@ -156,6 +156,8 @@ def collect(prep: _Prepared, ok: bool, text: str, seconds: float) -> list[GradeR
         if r.get("kind") == "check":
             results.setdefault(r.get("label"), []).append(r)
     check_started = {r.get("label") for r in records if r.get("kind") == "check_start"}
+    # the library changed its own state (a dpgcore bug): graded as usual, and said on every row
+    library_notes = [str(r.get("change", "")) for r in records if r.get("kind") == "library_state"][:1]
 
     rows, stop_named = [], False
     for exercise in prep.exercises:
@@ -203,6 +205,9 @@ def collect(prep: _Prepared, ok: bool, text: str, seconds: float) -> list[GradeR
         else:
             status, message = "not reached", f"Exercise {label} not reached: its check cell never ran ({reason or 'no record'})"
         points = top if status == "passed" else 0
+        if library_notes:
+            note = f"note: {library_notes[0]} (dpgcore changed its own state: a library bug to report, not the student's)"
+            message = f"{message} ({note})" if message else note
         rows.append(GradeRow(prep.who, prep.name, label, points, top, status, " ".join(message.split()), seconds))
     if not prep.exercises:
         rows.append(GradeRow(prep.who, prep.name, "-", 0, 0, "passed" if ok else "error", reason, seconds))

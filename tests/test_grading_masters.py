@@ -1,0 +1,117 @@
+"""The promise grading starts from: every master, handed in as a student's submission, earns full points.
+
+All 14 masters are graded as one student's folder with ``dpg-course grade --jobs 2`` (the command an
+instructor runs), at the default scale; every exercise must pass with no message and no cell of the graded
+notebooks may raise. This run also stands in for running the masters under nbmake (it runs every master
+cell, plus the grader's guard and restored checks), so ``make test`` does not run them twice. Then one
+released notebook per room of the library the course teaches is graded: 0 points, ``failed``, never
+``tampered``.
+"""
+
+import contextlib
+import csv
+import io
+import time
+
+import nbformat
+import pytest
+
+from dpgcore.course import cli, grading
+
+from conftest import MASTERS, NOTEBOOKS
+
+MASTER_PATHS = sorted(MASTERS.glob("*.ipynb"))
+# one released notebook per room of dpgcore the exercises are about: gradcheck, tabular, lqr, noise, rl,
+# overestimation, searchmimic/constraints, distributional, pixels
+RELEASED = ["00-autodiff-and-gradient-checks", "01-dpg-theorem", "04-lqr", "05-exploration-noise",
+            "06-ddpg-inverted-pendulum", "08-overestimation", "10-action-constraints", "11-distributional-critic",
+            "13-learning-from-pixels"]
+
+
+def _cell_errors(folder):
+    """(notebook, first line of the cell, error) for every cell of the executed graded notebooks that raised."""
+    found = []
+    for path in sorted(folder.rglob("*.ipynb")):
+        for cell in nbformat.read(path, as_version=4).cells:
+            for out in cell.get("outputs", []) if cell.cell_type == "code" else []:
+                if out.get("output_type") == "error":
+                    found.append((path.name, cell.source.split("\n", 1)[0][:60], f"{out['ename']}: {out['evalue']}"[:300]))
+    return found
+
+
+@pytest.fixture(scope="module")
+def masters_graded(tmp_path_factory, monkeypatch_module):
+    monkeypatch_module.delenv("DPGCORE_SCALE", raising=False)  # the masters' own budgets
+    root = tmp_path_factory.mktemp("class")
+    (root / "instructor").mkdir()
+    for path in MASTER_PATHS:
+        (root / "instructor" / path.name).write_bytes(path.read_bytes())
+    work, out = tmp_path_factory.mktemp("work"), tmp_path_factory.mktemp("out")
+    printed = io.StringIO()
+    start = time.perf_counter()
+    with contextlib.redirect_stdout(printed):
+        code = cli.main(["grade", str(root), "--jobs", "2", "--workdir", str(work), "--csv", str(out / "grades.csv"),
+                         "--gradebook", str(out / "gradebook.csv"), "--feedback", str(out / "feedback")])
+    seconds = time.perf_counter() - start
+    print(printed.getvalue())  # shown with -rA or on failure: each master's points and the wall time
+    print(f"graded 14 masters in {seconds:.1f} s")
+    with open(out / "grades.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    return {"code": code, "rows": rows, "seconds": seconds, "work": work, "printed": printed.getvalue()}
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    with pytest.MonkeyPatch.context() as patch:
+        yield patch
+
+
+def test_every_master_graded_as_a_submission_earns_every_point(masters_graded):
+    rows = masters_graded["rows"]
+    assert masters_graded["code"] == 0
+    assert {r["notebook"] for r in rows} == {p.name for p in MASTER_PATHS}
+    exercises = {(r["notebook"], r["exercise"]) for r in rows}
+    expected = {(p.name, e.label) for p in MASTER_PATHS
+                for e in grading.master_exercises(nbformat.read(p, as_version=4), p.name)}
+    assert exercises == expected and len(rows) == len(expected)
+    wrong = [f"{r['notebook']} {r['exercise']}: {r['points']}/{r['max_points']} {r['status']} {r['message']}"
+             for r in rows if r["status"] != "passed" or r["points"] != r["max_points"] or r["message"]]
+    assert not wrong, "\n".join(wrong)
+
+
+def test_no_cell_of_a_graded_master_raises(masters_graded):
+    # what running the masters under nbmake proved: every cell runs, not only the checks
+    errors = _cell_errors(masters_graded["work"])
+    assert not errors, errors
+
+
+def test_the_grade_command_prints_a_full_line_per_master(masters_graded):
+    table = masters_graded["printed"].splitlines()
+    lines = [l for l in table if l.startswith("instructor ")]
+    assert len(lines) == len(MASTER_PATHS) == 14
+    for line in lines:
+        got, top = line.split()[2].split("/")
+        assert got == top and " passed" in line, line
+    assert any(l.startswith("14 of 14 notebooks fully solved") for l in table), table
+
+
+@pytest.fixture(scope="module")
+def released_graded(tmp_path_factory, monkeypatch_module):
+    # whether a check fails does not depend on the labs' budgets; a tenth of them keeps this short
+    monkeypatch_module.setenv("DPGCORE_SCALE", "0.1")
+    root = tmp_path_factory.mktemp("released")
+    (root / "student").mkdir()
+    for stem in RELEASED:
+        (root / "student" / f"{stem}.ipynb").write_bytes((NOTEBOOKS / f"{stem}.ipynb").read_bytes())
+    rows = grading.grade(root, MASTERS, jobs=2, timeout=300)
+    monkeypatch_module.delenv("DPGCORE_SCALE", raising=False)
+    return rows
+
+
+def test_released_notebooks_score_nothing_and_are_never_called_tampered(released_graded):
+    rows = released_graded
+    assert {r.notebook for r in rows} == {f"{s}.ipynb" for s in RELEASED}
+    assert sum(r.points for r in rows) == 0
+    odd = [f"{r.notebook} {r.exercise}: {r.status} {r.message}" for r in rows if r.status != "failed"]
+    assert not odd, "\n".join(odd)
+    assert all(f"Exercise {r.exercise}" in r.message for r in rows)
