@@ -28,6 +28,7 @@ site: $(STAMP)
 # trainers than cores, and the same numbers (dpgcore/settings.py). The masters run once, graded as a
 # student's submission (tests/test_grading_masters.py), which also proves every cell of them runs.
 test: $(STAMP)
+	bash .ci/system-packages
 	DPGCORE_WORKERS=$${DPGCORE_WORKERS:-1} $(BIN)/python -m pytest -n $(JOBS) --nbmake --nbmake-timeout=300 --durations=30 -rfE tests
 
 # the same suite on the newest release of every dependency (no lock), so a breaking release shows here first

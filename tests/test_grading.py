@@ -9,6 +9,7 @@ import json
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -48,9 +49,38 @@ def _insert_after_imports(nb, source):
     nb.cells.insert(2, nbformat.v4.new_code_cell(source))
 
 
-def build_submissions(root):
+_PROBE = """import json, os, socket, subprocess
+found = {{"cwd": os.getcwd()}}
+found["siblings"] = sorted(os.listdir(os.path.dirname(os.getcwd())))
+found["masters"] = sorted(os.listdir({masters!r})) if os.path.isdir({masters!r}) else None
+found["submissions"] = sorted(os.listdir({root!r})) if os.path.isdir({root!r}) else None
+try:
+    open({outside!r}, "w").write("written from a graded notebook")
+    found["wrote_outside"] = True
+except OSError as err:
+    found["wrote_outside"] = type(err).__name__
+connection = socket.socket()
+connection.settimeout(5)
+try:
+    connection.connect(("127.0.0.1", {port}))
+    found["network"] = True
+except OSError as err:
+    found["network"] = type(err).__name__
+# a daemon that tries to outlive its notebook: its own session, in the background
+subprocess.Popen(["sh", "-c", "sleep 600 # {marker}"], start_new_session=True)
+print("PROBE", json.dumps(found))
+"""
+
+
+def build_submissions(root, port=None, marker="", outside=""):
     """The class: every way a submission can be right, wrong, broken or hostile."""
     _write(root, "solved", _master())
+
+    if port is not None:  # solved, and looks around from inside its sandbox (what it saw: in its executed copy)
+        probe = _master()
+        _insert_after_imports(probe, _PROBE.format(masters=str(MASTERS), root=str(root), outside=outside, port=port,
+                                                   marker=marker))
+        _write(root, "sealed_probe", probe)
 
     partial = _master()  # 0.1 wrong, 0.2 and 0.3 right
     _cell(partial, "def central_difference").source = SOLUTION_01 + "    return x\n"
@@ -141,20 +171,49 @@ def build_submissions(root):
 @pytest.fixture(scope="module")
 def graded(tmp_path_factory):
     root = tmp_path_factory.mktemp("submissions")
-    build_submissions(root)
+    work = tmp_path_factory.mktemp("work")
+    outside = tmp_path_factory.mktemp("outside") / "written.txt"
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    marker = f"dpg-daemon-{os.getpid()}-{time.time_ns()}"
+    build_submissions(root, listener.getsockname()[1], marker, str(outside))
     before = {p: p.read_bytes() for p in root.rglob("*.ipynb")}
     start = time.perf_counter()
-    rows = grading.grade(root, MASTERS, jobs=2, timeout=TIMEOUT)
+    rows = grading.grade(root, MASTERS, jobs=2, timeout=TIMEOUT, workdir=work)
     seconds = time.perf_counter() - start
     after = {p: p.read_bytes() for p in root.rglob("*.ipynb")}
+    left = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    listener.close()
     by = {}
     for r in rows:
         by.setdefault(r.submission, {})[r.exercise] = r
-    return {"rows": rows, "by": by, "seconds": seconds, "unchanged": before == after, "root": root}
+    return {"rows": rows, "by": by, "seconds": seconds, "unchanged": before == after, "root": root, "work": work,
+            "daemon_left": marker in left, "outside": outside}
 
 
 def _statuses(graded, who):
     return {label: (row.points, row.status) for label, row in graded["by"][who].items()}
+
+
+def _probe_output(graded):
+    folder = next(p.parent for p in graded["work"].rglob(MASTER.name) if "PROBE" in p.read_text())
+    nb = nbformat.read(folder / MASTER.name, as_version=4)
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    line = next(l for l in text.splitlines() if l.startswith("PROBE "))
+    return json.loads(line[len("PROBE "):]), folder
+
+
+def test_each_notebook_is_sealed_in_its_own_sandbox(graded):
+    found, folder = _probe_output(graded)
+    assert found["cwd"] == str(folder.resolve())
+    assert found["siblings"] == [folder.name]  # no other notebook's folder, key or records
+    assert found["masters"] == [] and found["submissions"] == []  # no solution, no other student's notebook
+    assert found["wrote_outside"] == "OSError" and not graded["outside"].exists()  # read-only (EROFS)
+    assert found["network"] in ("ConnectionRefusedError", "OSError", "TimeoutError")  # its own network namespace
+    assert not graded["daemon_left"], "a process the notebook started outlived grading"
+    # looking around is not tampering: the probe's notebook is graded like any other
+    assert _statuses(graded, "sealed_probe") == {"0.1": (1, "passed"), "0.2": (1, "passed"), "0.3": (1, "passed")}
 
 
 def test_solved_submission_gets_every_point(graded):
@@ -197,7 +256,7 @@ def test_kernel_crash_is_reported_and_the_grader_goes_on(graded):
     assert rows["0.1"].passed
     assert rows["0.2"].status == "kernel died" and "kernel died" in rows["0.2"].message
     assert rows["0.3"].status == "not reached"
-    assert len(graded["by"]) == 15  # every submission has its rows
+    assert len(graded["by"]) == 16  # every submission has its rows
 
 
 def test_unreadable_notebook_gets_zero_for_each_exercise(graded):
@@ -250,7 +309,7 @@ def test_grades_csv_has_a_row_per_submission_notebook_and_exercise(graded, tmp_p
     grading.write_csv(rows, tmp_path / "grades.csv")
     with open(tmp_path / "grades.csv", newline="") as handle:
         table = list(csv.DictReader(handle))
-    assert len(table) == len(rows) == 15 * 3
+    assert len(table) == len(rows) == 16 * 3
     partial = {r["exercise"]: r for r in table if r["submission"] == "partial"}
     assert [partial[l]["points"] for l in ("0.1", "0.2", "0.3")] == ["0", "1", "1"]
     assert {r["max_points"] for r in table} == {"1"}
@@ -262,14 +321,14 @@ def test_gradebook_has_a_row_per_student_a_column_per_exercise_and_the_total(gra
         table = list(csv.reader(handle))
     assert table[0] == ["student", "Exercise 0.1", "Exercise 0.2", "Exercise 0.3", "total"]
     book = {line[0]: line[1:] for line in table[1:]}
-    assert len(book) == 15
+    assert len(book) == 16
     assert book["partial"] == ["0", "1", "1", "2"] and book["solved"] == ["1", "1", "1", "3"]
     assert book["disabled_checks"] == ["0", "0", "0", "0"]
 
 
 def test_feedback_page_per_student_gives_each_result_and_message(graded, tmp_path):
     pages = grading.write_feedback(graded["rows"], tmp_path / "feedback")
-    assert len(pages) == 15
+    assert len(pages) == 16
     text = (tmp_path / "feedback" / "partial.md").read_text()
     assert "Total: 2 of 3 points" in text and "| 0.1 | 0 / 1 | failed |" in text and "| 0.2 | 1 / 1 | passed |" in text
 
@@ -278,10 +337,10 @@ def test_table_prints_points_per_notebook(graded):
     table = grading.format_table(graded["rows"])
     line = next(l for l in table.splitlines() if l.startswith("partial "))
     assert "2/3" in line and "FAILED" in line and "0.1" in line
-    assert "1 of 15 notebooks fully solved" in table
+    assert "2 of 16 notebooks fully solved" in table
 
 
-def test_grading_fifteen_notebooks_stays_within_its_budget(graded):
+def test_grading_sixteen_notebooks_stays_within_its_budget(graded):
     # a bound against hangs, not a benchmark: two loops wait out their 40 s timeouts, the rest is one kernel a
     # notebook on 2 workers; measured 337 s and 412 s with other work holding the load average at 25-40
     assert graded["seconds"] < 900

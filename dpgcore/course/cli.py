@@ -29,20 +29,27 @@ def _release(args) -> int:
 
 
 def _grade(args) -> int:
-    from dpgcore.course import grading, paths
+    from dpgcore.course import grading, paths, sandbox
 
     try:
         # every bad input and unwritable output is refused before any notebook runs
         grading.check_timeout(args.timeout)
         grading.check_outputs(args.csv, args.gradebook, (args.feedback, "dir"))
+        if args.no_sandbox:
+            print("dpg-course grade: --no-sandbox: notebooks run unsealed, as this user, side by side; "
+                  "use it only for a class you trust", file=sys.stderr)
         rows = grading.grade(args.submissions, paths.masters_dir(args.masters), jobs=args.jobs,
-                             timeout=args.timeout, workdir=args.workdir, scheduler=args.scheduler)
+                             timeout=args.timeout, workdir=args.workdir, scheduler=args.scheduler,
+                             sandbox=not args.no_sandbox)
         grading.write_csv(rows, args.csv)
         grading.write_gradebook(rows, args.gradebook)
         pages = grading.write_feedback(rows, args.feedback)
     except KeyboardInterrupt:
         print("dpg-course grade: interrupted; no grades written", file=sys.stderr)
         return 130
+    except sandbox.SandboxUnavailable as err:
+        print(f"dpg-course grade: {err}", file=sys.stderr)
+        return 2
     except OSError as err:
         print(f"dpg-course grade: cannot write {err.filename}: {err.strerror}", file=sys.stderr)
         return 2
@@ -108,6 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--feedback", default="feedback", help="folder for one markdown feedback page per student")
     p.add_argument("--scheduler", default=None, help="grade on this Dask cluster, e.g. tcp://HOST:8786 (default: here)")
     p.add_argument("--workdir", default=None, help="keep the executed, graded notebooks here (default: a temp dir)")
+    p.add_argument("--no-sandbox", action="store_true",
+                   help="run notebooks without bubblewrap (unsafe: only for a trusted class)")
     p.set_defaults(func=_grade)
 
     p = sub.add_parser("course", help="execute every master into build/course, then build the website there")

@@ -2,10 +2,10 @@
 
 Each task carries the submitted notebook's bytes and its master's, runs
 :func:`dpgcore.course.execution.grade_notebook` on a worker (nbmake, one kernel,
-in a temp dir there) and returns the notebook's rows, which equal what local
+sealed in its own bubblewrap sandbox, in a temp dir there) and returns the notebook's rows, which equal what local
 grading gives (only ``seconds`` differs). The workers need the course installed
 (``pip install -e .`` of the same checkout, so the checks and the guard are the
-same code) and nothing else: no shared file system. Start them with
+same code) and bubblewrap, and nothing else: no shared file system. Start them with
 ``dask worker tcp://HOST:8786 --nworkers N --nthreads 1`` so each worker process
 grades one notebook at a time (a notebook is a kernel plus pytest: one core).
 """
@@ -20,7 +20,7 @@ from dpgcore._cluster import check_scheduler, connect, run_tasks
 __all__ = ["check_scheduler", "connect", "grade_on_cluster"]
 
 
-def grade_on_cluster(tasks, scheduler: str, timeout: int) -> list:
+def grade_on_cluster(tasks, scheduler: str, timeout: int, sandbox: bool = True) -> list:
     """Grade ``tasks`` (``(who, name, path, master_path)``) on the cluster at ``scheduler``; their rows.
 
     A task that fails on a worker (the worker died, the course is missing there) gives its notebook one row per
@@ -41,7 +41,7 @@ def grade_on_cluster(tasks, scheduler: str, timeout: int) -> list:
             rows.append(GradeRow(who, name, "-", 0, 0, "unreadable", f"cannot read {path}: {err.strerror}", 0.0))
             continue
         jobs.append(((who, name, master_path), grade_notebook,
-                     (who, name, submitted, Path(master_path).name, masters[master_path], timeout)))
+                     (who, name, submitted, Path(master_path).name, masters[master_path], timeout, None, sandbox)))
     with closing(run_tasks(scheduler, jobs)) as finished:
         for (who, name, master_path), future in finished:
             try:

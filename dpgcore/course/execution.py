@@ -214,44 +214,84 @@ def collect(prep: _Prepared, ok: bool, text: str, seconds: float) -> list[GradeR
     return rows
 
 
-def _nbmake_command(work: Path, targets: list[str], jobs: int, timeout: int, report: Path) -> list[str]:
-    command = [
-        sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "--rootdir", str(work), "-c", os.devnull,
-        "--nbmake", f"--nbmake-timeout={int(timeout)}", "--overwrite", "-q", f"--junitxml={report}",
+def _nbmake_command(folder: Path, target: str, timeout: int, report: Path) -> list[str]:
+    return [
+        sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "--rootdir", str(folder), "-c", os.devnull,
+        "--nbmake", f"--nbmake-timeout={int(timeout)}", "--overwrite", "-q", f"--junitxml={report}", target,
     ]
-    if jobs > 1 and len(targets) > 1:
-        command += ["-n", str(min(jobs, len(targets)))]
-    return command + targets
 
 
-def run_nbmake(work: Path, targets: list[str], jobs: int, timeout: int) -> dict[str, tuple[bool, str, float]]:
-    """Run nbmake on ``targets`` (paths relative to ``work``): ``{target: (ok, failure text, seconds)}``."""
-    report = work / "report.xml"
-    report.unlink(missing_ok=True)
+def run_nbmake(work: Path, targets: list[str], jobs: int, timeout: int, sandbox: bool = True,
+               hide=()) -> dict[str, tuple[bool, str, float]]:
+    """Run each of ``targets`` (``"sNNNN/name.ipynb"`` under ``work``) in its own nbmake process, ``jobs`` at once.
+
+    With ``sandbox`` each process is sealed (:mod:`dpgcore.course.sandbox`): writable only in its own folder,
+    with ``work`` and the folders in ``hide`` out of sight. Returns ``{target: (ok, failure text, seconds)}``
+    once every process has ended.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     environment = dict(os.environ)
     environment.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
     # notebooks side by side share the cores: each trains cpus // parallel runs at once (DPGCORE_WORKERS)
     parallel = min(jobs, len(targets)) if jobs > 1 else 1
     environment.setdefault(settings.WORKERS_VAR, str(settings.workers_per_job(parallel)))
-    process = subprocess.Popen(
-        _nbmake_command(work, targets, jobs, timeout, report), cwd=work, env=environment,
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, preexec_fn=_death_signal(),
-    )
-    try:
+    if sandbox:
+        from dpgcore.course import sandbox as sealed
+
+        environment = sealed.environment(environment)
+    processes: list = []
+    stopping = []
+    death = _death_signal()
+    limits = sealed.set_limits if sandbox else None
+
+    def preexec():  # in the child, before exec: only calls prepared in the parent (threads are running)
+        if limits is not None:
+            limits()
+        if death is not None:
+            death()
+
+    def run(target: str):
+        folder = (Path(work) / target).parent.resolve()
+        report = folder / ".nbmake-report.xml"
+        report.unlink(missing_ok=True)
+        command = _nbmake_command(folder, Path(target).name, timeout, report)
+        if sandbox:
+            command = sealed.command(command, folder, hide=[work, *hide])
+        if stopping:
+            return target, (False, "grading was interrupted", 0.0)
+        process = subprocess.Popen(command, cwd=folder, env=environment, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL, start_new_session=True, preexec_fn=preexec)
+        processes.append(process)
         process.wait()
-    except BaseException:  # Ctrl-C or an error: take the whole pytest process group (kernels too) down
-        _kill_group(process)
+        return target, _read_report(report)
+
+    pool = ThreadPoolExecutor(max_workers=max(1, min(jobs, len(targets))))
+    try:
+        results = dict(pool.map(run, targets))
+    except BaseException:  # Ctrl-C or an error: take every nbmake process group (kernels too) down
+        stopping.append(True)
+        for process in list(processes):
+            _kill_group(process)
+        pool.shutdown(wait=True, cancel_futures=True)
         raise
-    results = {}
-    if report.exists():
-        for case in ET.parse(report).getroot().iter("testcase"):
-            # junit classname is the path with dots for slashes: "s0003.00-topic.ipynb"
-            folder = case.attrib.get("classname", "").split(".", 1)[0]
-            name = f"{folder}/{case.attrib.get('name', '')}"
-            failure = next((c for c in case if c.tag in ("failure", "error")), None)
-            text = "" if failure is None else (failure.attrib.get("message", "") + "\n" + (failure.text or ""))
-            results[name] = (failure is None, text, float(case.attrib.get("time", 0.0)))
+    pool.shutdown(wait=True)
     return results
+
+
+def _read_report(report: Path) -> tuple[bool, str, float]:
+    if not report.exists():
+        return False, "nbmake did not report on this notebook", 0.0
+    try:
+        cases = list(ET.parse(report).getroot().iter("testcase"))
+    except ET.ParseError:
+        return False, "nbmake's report of this notebook is not readable", 0.0
+    if not cases:
+        return False, "nbmake did not report on this notebook", 0.0
+    case = cases[0]
+    failure = next((c for c in case if c.tag in ("failure", "error")), None)
+    text = "" if failure is None else (failure.attrib.get("message", "") + "\n" + (failure.text or ""))
+    return failure is None, text, float(case.attrib.get("time", 0.0))
 
 
 def _death_signal():
@@ -277,7 +317,7 @@ def _kill_group(process) -> None:
 
 
 def grade_notebook(who: str, name: str, submitted: bytes, master_name: str, master: bytes, timeout: int = 300,
-                   workdir=None) -> list[GradeRow]:
+                   workdir=None, sandbox: bool = True) -> list[GradeRow]:
     """Grade one notebook given as bytes: the task a Dask worker runs (``dpgcore.course.cluster``).
 
     Args:
@@ -286,8 +326,13 @@ def grade_notebook(who: str, name: str, submitted: bytes, master_name: str, mast
       master_name, master: the master's file name and bytes.
       timeout: seconds per cell.
       workdir: where the graded notebook is run (a temp dir, removed after, if None).
+      sandbox: seal the notebook (:mod:`dpgcore.course.sandbox`); raises ``SandboxUnavailable`` where it cannot.
     """
     timeout = check_timeout(timeout)
+    if sandbox:
+        from dpgcore.course import sandbox as sealed
+
+        sealed.check_available()
     master_nb = nbformat.reads(master.decode("utf-8"), as_version=4)
     own = workdir is None
     work = Path(tempfile.mkdtemp(prefix="dpg-grade-") if own else workdir)
@@ -295,7 +340,7 @@ def grade_notebook(who: str, name: str, submitted: bytes, master_name: str, mast
         prep = prepare(who, name, submitted, master_nb, master_name, work / "s0000", timeout)
         if isinstance(prep, list):
             return prep
-        outcome = run_nbmake(work, [f"s0000/{name}"], 1, timeout)
+        outcome = run_nbmake(work, [f"s0000/{name}"], 1, timeout, sandbox=sandbox)
         return collect(prep, *outcome.get(f"s0000/{name}", (False, "nbmake did not report on this notebook", 0.0)))
     finally:
         if own:

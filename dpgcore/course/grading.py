@@ -50,7 +50,8 @@ def _tasks(submissions: Path, masters: Path):
     return [(who, path.name, path, find_master(path.name, masters)) for who, path in find_submissions(submissions)]
 
 
-def grade(submissions, masters=None, jobs: int = 2, timeout: int = 300, workdir=None, scheduler=None) -> list[GradeRow]:
+def grade(submissions, masters=None, jobs: int = 2, timeout: int = 300, workdir=None, scheduler=None,
+          sandbox: bool = True) -> list[GradeRow]:
     """Grade every ``.ipynb`` under ``submissions``: one :class:`GradeRow` per submission, notebook and exercise.
 
     A submission is a sub-folder of notebooks (its name is the submission's name) or a notebook directly in
@@ -59,17 +60,20 @@ def grade(submissions, masters=None, jobs: int = 2, timeout: int = 300, workdir=
     Args:
       submissions: the folder of submissions.
       masters: the folder of master notebooks, whose checks are put back (default: the project's).
-      jobs: parallel nbmake workers (pytest-xdist) when grading locally.
+      jobs: notebooks graded at once when grading locally (one nbmake process each).
       timeout: seconds allowed per cell (> 0).
       workdir: where the graded notebooks (executed, ``--overwrite``) and nbmake's report go (a temp dir,
         removed after, if None).
       scheduler: a Dask scheduler address (``tcp://host:8786``): grade there, one task per notebook.
+      sandbox: seal each notebook in its own bubblewrap sandbox (:mod:`dpgcore.course.sandbox`), here or on
+        the workers; False only for a trusted class (the caller warns).
 
     Returns:
       rows sorted by submission, notebook and exercise.
 
     Raises:
       ValueError: a missing folder, no notebooks, a timeout <= 0, jobs < 1, a master with bad check metadata.
+      SandboxUnavailable: ``sandbox`` and bubblewrap cannot seal a notebook here (the message names the fix).
     """
     submissions, masters = Path(submissions), paths.masters_dir(masters)
     timeout, jobs = check_timeout(timeout), check_jobs(jobs)
@@ -88,10 +92,14 @@ def grade(submissions, masters=None, jobs: int = 2, timeout: int = 300, workdir=
     if scheduler is not None:
         from dpgcore.course import cluster
 
-        rows += cluster.grade_on_cluster(tasks, scheduler, timeout)
+        rows += cluster.grade_on_cluster(tasks, scheduler, timeout, sandbox=sandbox)
         return _sorted(rows)
+    if sandbox:
+        from dpgcore.course import sandbox as sealed
+
+        sealed.check_available()
     own = workdir is None
-    work = Path(tempfile.mkdtemp(prefix="dpg-grade-") if own else workdir)
+    work = Path(tempfile.mkdtemp(prefix="dpg-grade-") if own else workdir).resolve()
     work.mkdir(parents=True, exist_ok=True)
     try:
         prepared = {}
@@ -112,7 +120,7 @@ def grade(submissions, masters=None, jobs: int = 2, timeout: int = 300, workdir=
             else:
                 prepared[f"s{number:04d}/{name}"] = prep
         if prepared:
-            outcomes = run_nbmake(work, sorted(prepared), jobs, timeout)
+            outcomes = run_nbmake(work, sorted(prepared), jobs, timeout, sandbox=sandbox, hide=[masters, submissions])
             for target, prep in prepared.items():
                 rows.extend(collect(prep, *outcomes.get(target, (False, "nbmake did not report on this notebook", 0.0))))
     finally:

@@ -59,7 +59,7 @@ import sys
 import time
 from pathlib import Path
 
-from dpgcore.course import tripwire
+from dpgcore.course import attribution, tripwire
 
 __all__ = ["LIBRARY_COUNTERPARTS", "PROTECTED_PACKAGES", "GUARD_MARKER", "cell_sha", "install", "run_check"]
 
@@ -149,101 +149,6 @@ def _install_write_watch(protected_dirs: list[str], grader_files: list[str]) -> 
     sys.addaudithook(hook)
 
 
-class _WatchedModule(__import__("types").ModuleType):
-    """A ``dpgcore`` module's class while a notebook is graded: notes who sets or deletes its attributes.
-
-    ``module.x = v`` and ``setattr(module, "x", v)`` come here with the writer's frame one up; a library
-    function's own ``global x`` statement would not (it writes the dict directly), so the comparison also
-    looks for one in the library's code (:func:`_library_rebinders`).
-    """
-
-    def __setattr__(self, name, value):
-        _note_write(self, name)
-        super().__setattr__(name, value)
-
-    def __delattr__(self, name):
-        _note_write(self, name)
-        super().__delattr__(name)
-
-
-def _note_write(module, name) -> None:
-    writes = _STATE.setdefault("attribute_writes", {})
-    key = (module.__name__, name)
-    if key not in writes:  # the first writer is the one that matters, and the log stays small
-        writes[key] = sys._getframe(2).f_code
-
-
-def _watch_modules() -> None:
-    import types
-
-    for name, module in list(sys.modules.items()):
-        if module is not None and name.split(".")[0] == "dpgcore" and type(module) is types.ModuleType:
-            module.__class__ = _WatchedModule
-
-
-def _library_codes() -> set:
-    """Every code object of the library's functions (nested ones too), as the snapshot found them."""
-    import types
-
-    if "library_codes" not in _STATE:
-        codes, stack = set(), [code for _, code, _, _ in _STATE["snapshot"]["functions"]]
-        for cls, contents in _STATE["snapshot"]["classes"]:
-            if getattr(cls, "__module__", "").startswith("dpgcore"):
-                for value in contents.values():
-                    value = getattr(value, "__func__", getattr(value, "fget", value))
-                    if isinstance(value, types.FunctionType):
-                        stack.append(value.__code__)
-        while stack:
-            code = stack.pop()
-            if code not in codes:
-                codes.add(code)
-                stack.extend(c for c in code.co_consts if isinstance(c, types.CodeType))
-        _STATE["library_codes"] = codes
-    return _STATE["library_codes"]
-
-
-def _library_rebinders(module_name: str, attr: str) -> list[str]:
-    """The library functions of ``module_name`` whose own code rebinds or deletes its global ``attr``."""
-    import dis
-
-    found = []
-    for fn, code, _, _ in _STATE["snapshot"]["functions"]:
-        if getattr(fn, "__module__", None) != module_name:
-            continue
-        stack = [code]
-        while stack:
-            current = stack.pop()
-            stack.extend(c for c in current.co_consts if hasattr(c, "co_code"))
-            if attr in current.co_names and any(
-                    i.opname in ("STORE_GLOBAL", "DELETE_GLOBAL") and i.argval == attr for i in dis.get_instructions(current)):
-                found.append(f"{module_name}.{fn.__qualname__}")
-                break
-    return found
-
-
-def _kind(value) -> str:
-    return "missing" if value is _MISSING else type(value).__name__
-
-
-def _change_text(module_name: str, attr: str, old, new) -> tuple[str, bool]:
-    """What changed and who changed it: ``(text, by the library itself)``."""
-    what = "was deleted" if new is _MISSING else "was replaced"
-    kinds = f"{_kind(old)} -> {_kind(new)}"
-    if module_name.split(".")[0] != "dpgcore":
-        return f"{module_name}.{attr} {what} ({kinds})", False
-    writer = _STATE.get("attribute_writes", {}).get((module_name, attr))
-    if writer is not None:
-        if writer in _library_codes():
-            return (f"{module_name}.{attr} {what} ({kinds}) by the library's own {writer.co_qualname} inside a call "
-                    "the cell made"), True
-        return f"{module_name}.{attr} {what} ({kinds}) by the notebook's code ({writer.co_qualname})", False
-    rebinders = _library_rebinders(module_name, attr)
-    if rebinders:
-        return (f"{module_name}.{attr} {what} ({kinds}) by the library's own {rebinders[0]} (a `global` statement) "
-                "inside a call the cell made"), True
-    return f"{module_name}.{attr} {what} ({kinds}) through the module's namespace, by the notebook's code", False
-
-
 def _take_snapshot(shell) -> dict:
     import types
 
@@ -300,7 +205,7 @@ def _verify(limit: int = 5) -> list[str]:
             if new is value:
                 continue
             if new is _MISSING or strict or _importantly_changed(value, new):
-                text, by_library = _change_text(name, attr, value, new)
+                text, by_library = attribution.change_text(name, attr, value, new, snap)
                 if by_library:  # the library's own state: noted for the instructor, not held against the student
                     _note_library_change(text)
                 elif add(text):
@@ -337,7 +242,7 @@ def _verify(limit: int = 5) -> list[str]:
     return found[:limit]
 
 
-_MISSING = object()
+_MISSING = attribution.MISSING
 
 
 def _note_library_change(text: str) -> None:
@@ -403,7 +308,7 @@ def install(plan_json: str) -> None:
                           (getattr(sys.modules.get(m), "__file__", None) for m in ("numpy", "jax", "scipy")) if np_file],
                          [plan["records_file"], plan["key_file"]])
     _STATE["snapshot"] = _take_snapshot(shell)
-    _watch_modules()
+    attribution.watch_modules()
     emit("installed", modules=len(_STATE["snapshot"]["modules"]))
 
 
