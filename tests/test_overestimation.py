@@ -15,9 +15,15 @@ def test_expected_max_matches_the_closed_forms_for_two_and_three(mu, sigma):
 
 @pytest.mark.parametrize("n", [4, 10, 100, 10_000])
 def test_expected_max_matches_an_independent_quadrature(n):
-    # E max = int_0^inf (1 - F^n) - int_-inf^0 F^n, a different integrand from the module's
-    upper = integrate.quad(lambda x: -np.expm1(n * stats.norm.logcdf(x)), 0, 20, epsabs=1e-14, limit=200)[0]
-    lower = integrate.quad(lambda x: np.exp(n * stats.norm.logcdf(x)), -20, 0, epsabs=1e-14, limit=200)[0]
+    # E max = int_0^inf (1 - F^n) - int_-inf^0 F^n, a different integrand from the module's; the tails beyond +-20
+    # weigh below n (1 - F(20)) < 1e-84. quad's default epsrel 1.5e-8 stopped with error estimates up to 3e-9 here,
+    # above the 1e-10 asserted: ask for 1e-13 and check that quad converged and reports an error below 1e-12.
+    pieces = [integrate.quad(f, a, b, epsabs=1e-14, epsrel=1e-13, limit=200, full_output=1)
+              for f, a, b in ((lambda x: -np.expm1(n * stats.norm.logcdf(x)), 0, 20),
+                              (lambda x: np.exp(n * stats.norm.logcdf(x)), -20, 0))]
+    for value, abserr, info, *message in pieces:
+        assert not message and abserr < 1e-12, (n, abserr, message)  # a 4th and 5th entry: quad's warning
+    (upper, *_), (lower, *_) = pieces
     assert abs(oe.expected_max(n) - (upper - lower)) < 1e-10
 
 
@@ -27,6 +33,7 @@ def test_clark_formulas_match_monte_carlo_and_the_iid_case():
     mu1, mu2, s1, s2, rho = 0.3, -0.2, 1.2, 0.7, 0.6
     cov = [[s1 * s1, rho * s1 * s2], [rho * s1 * s2, s2 * s2]]
     x = rng.multivariate_normal([mu1, mu2], cov, size=400_000)
+    # 4 standard errors of a 400 000-sample mean: a false alarm about 1 in 16 000 per comparison
     for fn, sample in ((oe.clark_max, x.max(1)), (oe.clark_min, x.min(1))):
         assert abs(fn(mu1, mu2, s1, s2, rho) - sample.mean()) < 4 * sample.std() / np.sqrt(len(sample))
 
@@ -39,6 +46,7 @@ def test_estimator_biases_match_monte_carlo(n_actions):
     rows = np.arange(len(A))
     samples = {"single": A.max(1), "double": B[rows, star], "clipped_double": np.minimum(A[rows, star], B[rows, star])}
     exact = oe.estimator_biases(n_actions, 0.5)._asdict()
+    # 4 standard errors of a 400 000-sample mean: nine comparisons, a false alarm about 1 in 1800 overall
     for name, s in samples.items():
         assert abs(s.mean() - exact[name]) < 4 * s.std() / np.sqrt(len(s)), name
     assert exact["single"] > 0 and exact["clipped_double"] < 0
@@ -51,11 +59,15 @@ def test_bias_recursion_converges_to_its_fixed_point():
 
 
 @pytest.mark.parametrize("n_actions", [2, 4])
-def test_toy_biases_lie_within_three_standard_errors_of_the_predictions(n_actions):
+def test_toy_biases_lie_within_five_standard_errors_of_the_predictions(n_actions):
     result = oe.noisy_q_iteration(jax.random.key(n_actions), n_actions=n_actions, n_replicas=4000)
     predicted = oe.predicted_toy_biases(n_actions, 1.0, 4, 0.9)
+    # the predictions are exact at the fixed point (the burn-in leaves ~1e-6); the standard errors are over 4000
+    # independent replicas, ~0.0045. Six independent comparisons over the two cases: at 3 standard errors a new jax's
+    # random stream would fail about 1 in 60 runs (this key sits at 2.15 for clipped_double with 4 actions); at 5, once in
+    # ~3e5. 5 standard errors, ~0.023, is under 4% of the smallest nonzero bias predicted (0.60).
     for name in ("single", "double", "clipped_double", "clipped_double_shared"):
-        assert abs(result.bias[name] - predicted[name]) < 3 * result.stderr[name], (name, result.bias[name], predicted[name])
+        assert abs(result.bias[name] - predicted[name]) < 5 * result.stderr[name], (name, result.bias[name], predicted[name])
     assert result.bias["single"] > 0 > result.bias["clipped_double"]
     # two tables fed the same samples stay identical: clipped double collapses to the single estimator
     assert result.bias["clipped_double_shared"] == result.bias["single"]
@@ -102,7 +114,11 @@ def test_expected_squared_field_gradient_matches_monte_carlo(n_features):
     assert np.all(np.abs(squared.mean(0) - exact) < 4 * squared.std(0) / np.sqrt(len(squared))), (squared.mean(0), exact)
     assert np.all(np.abs(eps.mean(0)) < 4 * eps.std(0) / np.sqrt(len(eps)))
     assert np.all(np.abs(grad.mean(0)) < 4 * grad.std(0) / np.sqrt(len(grad)) + 1e-300)
-    assert np.allclose(eps.var(0), 0.09, rtol=0.03)  # the amplitude is the error's standard deviation
+    # the amplitude is the error's standard deviation: the sample variance within 4 of its standard errors,
+    # sqrt((m4 - m2^2) / n) from the sample (0.2-0.4% of 0.09 here; the rtol of 3% this replaces was 8-13 of them)
+    centred = eps - eps.mean(0)
+    m2, m4 = (centred**2).mean(0), (centred**4).mean(0)
+    assert np.all(np.abs(m2 - 0.09) < 4 * np.sqrt((m4 - m2**2) / len(eps))), m2
 
 
 def test_the_phase_grid_averages_low_degree_trigonometric_polynomials_exactly():
