@@ -91,7 +91,10 @@ def _kl_adaptive_quadrature(m, s):
         return np.exp(log_q) * (log_q - log_p)
 
     lo, hi = m - 40 * s, m + 40 * s  # the Gaussian tail beyond 40 sigma is below 1e-300
-    value, _ = integrate.quad(integrand, lo, hi, points=[m], epsabs=1e-14, epsrel=1e-13, limit=200)
+    value, abserr, info, *message = integrate.quad(integrand, lo, hi, points=[m], epsabs=1e-14, epsrel=1e-13, limit=200, full_output=1)
+    # trust the reference only where quad converged (no warning: a 4th and 5th entry) and its own error estimate is
+    # far below the 1e-10 the test asserts (1e-14 to 1.3e-13 on these cases)
+    assert not message and abserr <= 1e-12 * max(1.0, abs(value)), (m, s, abserr, message)
     return value
 
 
@@ -144,8 +147,11 @@ def test_reparameterised_gradient_of_cos_matches_closed_form_and_its_monte_carlo
     standard_error = np.sqrt(np.asarray(v["pathwise_variance"]) / len(eps))
     assert np.all(np.abs(samples.mean(axis=0) - closed) <= 5 * standard_error)  # 5 sigma: fails by chance ~1e-6
     assert np.all(np.asarray(v["score_variance"]) > np.asarray(v["pathwise_variance"]))
-    mc_var = samples.var(axis=0)
-    assert np.allclose(mc_var, np.asarray(v["pathwise_variance"]), rtol=0.02)  # 200k samples: ~0.5% sampling error
+    # the sample variance within 5 of its standard errors, sqrt((m4 - m2^2) / n) from the sample: 0.26% and 0.39% of
+    # the variances here (the rtol of 2% this replaces was 5 and 8 of them)
+    centred = samples - samples.mean(axis=0)
+    m2, m4 = (centred**2).mean(axis=0), (centred**4).mean(axis=0)
+    assert np.all(np.abs(m2 - np.asarray(v["pathwise_variance"])) <= 5 * np.sqrt((m4 - m2**2) / len(eps))), m2
 
 
 def test_elbo_is_the_log_likelihood_at_the_sample_minus_the_kl():
@@ -189,10 +195,12 @@ def test_train_vae_rejects_bad_arguments_by_name(kwargs, text):
 
 def test_linear_probe_is_one_for_affine_targets_and_near_zero_for_noise():
     rng = np.random.default_rng(16)
-    f = rng.normal(size=(400, 3))
-    y = np.column_stack([f @ [1.0, -2.0, 0.5] + 3.0, rng.normal(size=400)])
-    r2 = pixels.linear_probe(f[:300], y[:300], f[300:], y[300:])
-    assert abs(r2[0] - 1.0) <= 1e-12 and abs(r2[1]) < 0.1
+    f = rng.normal(size=(4000, 3))
+    y = np.column_stack([f @ [1.0, -2.0, 0.5] + 3.0, rng.normal(size=4000)])
+    r2 = pixels.linear_probe(f[:3000], y[:3000], f[3000:], y[3000:])
+    # held-out R^2 of pure noise: over 3000 seeds mean -0.0024, standard deviation 0.003, extremes -0.021 and 0.005;
+    # 0.05 is 16 standard deviations. (With the 300/100 split this replaces, 2% of seeds broke its bound of 0.1.)
+    assert abs(r2[0] - 1.0) <= 1e-12 and abs(r2[1]) < 0.05
 
 
 # ---------------------------------------------------------------------------------------------------------------
