@@ -1,3 +1,5 @@
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,10 +22,28 @@ def _problem_and_gain(seed, n, m, gamma):
     return prob, K_star + scale * direction
 
 
-def _scipy_optimal_gain(prob):
+def _greedy_gain(prob, P):
     g = prob.gamma
-    P = sl.solve_discrete_are(np.sqrt(g) * prob.A, np.sqrt(g) * prob.B, prob.Q, prob.R)
     return g * np.linalg.solve(prob.R + g * prob.B.T @ P @ prob.B, prob.B.T @ P @ prob.A)
+
+
+def _value_by_one_solve(prob, K):
+    """P_K = Q + K'RK + gamma F'P_K F, F = A - BK, as one Kronecker linear system in the test's own numpy."""
+    n, F = prob.A.shape[0], prob.A - prob.B @ K
+    vec = np.linalg.solve(np.eye(n * n) - prob.gamma * np.kron(F.T, F.T), (prob.Q + K.T @ prob.R @ K).reshape(-1))
+    return vec.reshape(n, n)
+
+
+def _scipy_riccati(prob):
+    """scipy's P of the discounted Riccati equation, or None where scipy fails or its P does not solve the equation."""
+    g, A, B = prob.gamma, prob.A, prob.B
+    try:
+        P = sl.solve_discrete_are(np.sqrt(g) * A, np.sqrt(g) * B, prob.Q, prob.R)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    residual = prob.Q + g * A.T @ P @ A - g * A.T @ P @ B @ _greedy_gain(prob, P) - P
+    # 1e-15 to 3e-15 relative on the cases below; a solver that stopped short of the equation is not a reference
+    return P if np.all(np.isfinite(P)) and np.abs(residual).max() <= 1e-10 * np.abs(P).max() else None
 
 
 @pytest.mark.parametrize("n, m, gamma", SIZES)
@@ -59,7 +79,17 @@ def test_cost_gradient_matches_central_differences_and_the_fazel_closed_form(n, 
 def test_optimal_gain_matches_scipy_riccati(n, m, gamma):
     prob = lqr.random_lqr(seed=n + m, n=n, m=m, gamma=gamma)
     K_star = np.asarray(lqr.optimal_gain(prob))
-    assert gradcheck.max_relative_error(K_star, _scipy_optimal_gain(prob)) < 1e-8
+    # the exact reference, no iterative solver: a gain is the optimum iff it stabilises (spectral radius of
+    # sqrt(gamma)(A - BK) below 1) and is greedy for its own value P_K (the stabilising Riccati solution is unique);
+    # P_K by one direct solve, so the check is rounding only (<= 1.3e-15 relative on these cases)
+    assert max(abs(np.linalg.eigvals(np.sqrt(gamma) * (prob.A - prob.B @ K_star)))) < 1
+    assert gradcheck.max_relative_error(K_star, _greedy_gain(prob, _value_by_one_solve(prob, K_star))) < 1e-8
+    # scipy's Riccati solver (QZ) as a second, independent reference where it solved its equation (all 5 cases today)
+    P = _scipy_riccati(prob)
+    if P is None:
+        warnings.warn(f"scipy's solve_discrete_are did not solve the Riccati equation for {(n, m, gamma)}: checked against the exact reference only")
+    else:
+        assert gradcheck.max_relative_error(K_star, _greedy_gain(prob, P)) < 1e-8
     assert float(jnp.max(jnp.abs(lqr.cost_gradient(prob, K_star)))) < 1e-8 * float(lqr.cost(prob, K_star))
 
 
@@ -88,9 +118,11 @@ def test_gaussian_cost_and_gradient_match_central_differences_and_monte_carlo(si
     grad = lqr.gaussian_cost_gradient(prob, K, sigma)
     numeric = gradcheck.numerical_grad(lambda k: lqr.gaussian_cost(prob, k, sigma), K)
     assert gradcheck.max_relative_error(grad, numeric) < 1e-6
-    costs = np.asarray(lqr.simulate_costs(prob, K, jax.random.key(1), n_rollouts=20000, horizon=400, sigma=sigma))
+    costs = np.asarray(lqr.simulate_costs(prob, K, jax.random.key(1), n_rollouts=36000, horizon=400, sigma=sigma))
     se = costs.std() / np.sqrt(len(costs))
-    assert abs(costs.mean() - float(lqr.gaussian_cost(prob, K, sigma))) < 3 * se
+    # 4 standard errors: two comparisons, a false alarm about 1 in 8000 on a new random stream (3 standard errors of
+    # 20000 rollouts were 1 in 190); 36000 rollouts keep the error it detects where 3 of 20000 had it (4 / sqrt(1.8) = 3)
+    assert abs(costs.mean() - float(lqr.gaussian_cost(prob, K, sigma))) < 4 * se
 
 
 def test_exploration_adds_an_affine_in_sigma_squared_term_and_keeps_the_optimum():
