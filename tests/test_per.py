@@ -56,7 +56,7 @@ def test_zero_priority_leaves_are_never_found(rng):
 
 def test_sampling_frequencies_pass_a_chi_square_test_against_priorities():
     rng = np.random.default_rng(12345)  # fixed seed: the test is deterministic
-    n, draws = 40, 200_000
+    n, draws = 40, 350_000
     priorities = rng.uniform(0.1, 3.0, size=n)
     tree = SumTree(n)
     tree.set(np.arange(n), priorities)
@@ -64,7 +64,10 @@ def test_sampling_frequencies_pass_a_chi_square_test_against_priorities():
     observed = np.bincount(idx, minlength=n)
     expected = draws * priorities / priorities.sum()
     _, p_value = scipy.stats.chisquare(observed, expected)
-    assert p_value > 0.001  # passes at the 0.999 level
+    # a right tree makes the p-value uniform, so the bar is the chance that a new numpy's stream fails the test:
+    # 1e-6, the suite's 5-sigma bounds (the 1e-3 this replaces was 1 in 1000). 350 000 draws instead of 200 000
+    # keep the detectable error: a leaf of average share off by ~8% relative fails half the time at either setting
+    assert p_value > 1e-6
 
 
 def test_stratified_sampler_frequencies_match_priorities_to_the_alpha():
@@ -74,13 +77,19 @@ def test_stratified_sampler_frequencies_match_priorities_to_the_alpha():
     td = rng.exponential(size=30)
     sampler.update(np.arange(30), td)
     counts = np.zeros(30)
+    p = (td + 1e-3) ** 0.6
+    share = p / p.sum()
     for _ in range(500):
         idx, w = sampler.sample(rng, (8, 32), beta=0.4)
         assert idx.shape == w.shape == (8, 32) and w.dtype == np.float32
-        counts += np.bincount(idx.reshape(-1), minlength=30)
-    p = (td + 1e-3) ** 0.6
-    expected = counts.sum() * p / p.sum()
-    # stratification makes the counts less variable than multinomial, so the chi-square test is conservative
+        rows = np.array([np.bincount(row, minlength=30) for row in idx])
+        # exact, for any random stream: one draw per stratum of width total/32, so an item of share q gets its full
+        # strata plus at most the two it straddles: |count - 32 q| < 2 in every row (1.84 at most over 200 seeds)
+        assert np.all(np.abs(rows - 32 * share) < 2), np.abs(rows - 32 * share).max()
+        counts += rows.sum(0)
+    expected = counts.sum() * share
+    # stratification makes the counts less variable than multinomial, so the chi-square test is conservative:
+    # over 200 seeds the smallest p-value was 0.81, so the bar of 0.001 does not fail by chance
     assert scipy.stats.chisquare(counts, expected)[1] > 0.001
 
 
