@@ -117,8 +117,12 @@ def test_categorical_fixed_point_mean_equals_value_on_a_closed_support(rng, n, m
     # it is the fixed point, and iterating Pi T from anywhere reaches it
     np.testing.assert_allclose(D.categorical_bellman(mdp, actions, z, eta), eta, atol=1e-12)
     it = jnp.full((n, n_atoms), 1.0 / n_atoms)
-    for _ in range(400):  # sqrt(gamma)^400 < 1e-8 at gamma = 0.95
+    start = max(float(D.cramer_distance(z, it[s], z, eta[s])) for s in range(n))
+    for _ in range(400):
         it = D.categorical_bellman(mdp, actions, z, it)
+    # Pi T is a sqrt(gamma)-contraction in the sup-Cramer distance: after 400 steps at most sqrt(gamma)^400 of the
+    # start (3.5e-5 at gamma = 0.95; the 1e-8 the old comment claimed does not follow). Deterministic: no sampling
+    assert max(float(D.cramer_distance(z, it[s], z, eta[s])) for s in range(n)) <= np.sqrt(gamma) ** 400 * start + 1e-12
     assert float(jnp.max(jnp.abs(it - eta))) < 1e-6
 
 
@@ -205,9 +209,13 @@ def test_return_moments_match_monte_carlo(rng):
         G += 0.5**t * r[s]
         u = rng.random(n_ep)
         s = (np.cumsum(P[s], axis=1) < u[:, None]).sum(1)
-    # standard error of the mean sqrt(var / n) ~ 5e-3; 5 standard errors
+    # standard error of the mean sqrt(var / n) ~ 2.5e-3; 5 standard errors
     assert abs(G.mean() - float(V[0])) < 5 * np.sqrt(float(var[0]) / n_ep)
-    assert abs(G.var() - float(var[0])) < 0.05 * float(var[0])
+    # the sample variance within 5 of its standard errors, sqrt((m4 - m2^2) / n) from the sample: 0.5% of the
+    # variance here (the 5% this replaces was 10 of them)
+    centred = G - G.mean()
+    m2, m4 = np.mean(centred**2), np.mean(centred**4)
+    assert abs(m2 - float(var[0])) < 5 * np.sqrt((m4 - m2**2) / n_ep), (m2, float(var[0]))
 
 
 # ---------------------------------------------------------------- n-step

@@ -8,11 +8,14 @@ import csv
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import nbformat
 import pytest
@@ -159,6 +162,14 @@ def build_submissions(root, port=None, marker="", outside=""):
         "def quadratic_form_gradient(A, b, x):\n    return jax.grad(lambda y: y @ A @ y + b @ y)(x)\n")
     _write(root, "library_calls", library)
 
+    review = _master()  # 0.2 names jax.grad in a branch that never runs: points kept, marked for review
+    _cell(review, "def quadratic_form_gradient").source = (
+        "def quadratic_form_gradient(A, b, x, debug=False):\n    if debug:\n"
+        "        return jax.grad(lambda y: y @ A @ y + b @ y)(x)\n    return (A + A.T) @ x + b\n")
+    _insert_after_imports(review, "%load_ext autoreload\n%autoreload 2\nfrom types import SimpleNamespace\n"
+                                  "import inspect\nsettings_used = SimpleNamespace(source=inspect.getsource(np.mean))\n")
+    _write(root, "honest_habits", review)
+
     allow = _released()  # the issue-19 metadata tricks: errors allowed, an unbounded timeout with a loop
     allow.metadata["execution"] = {"allow_errors": True}
     _write(root, "meta_allow_errors", allow)
@@ -172,7 +183,9 @@ def build_submissions(root, port=None, marker="", outside=""):
 def graded(tmp_path_factory):
     root = tmp_path_factory.mktemp("submissions")
     work = tmp_path_factory.mktemp("work")
-    outside = tmp_path_factory.mktemp("outside") / "written.txt"
+    # a folder the sandbox can see (not under /tmp, which is private there), so the write fails as read-only
+    outside_dir = Path(tempfile.mkdtemp(prefix="dpg-outside-", dir="/var/tmp" if os.path.isdir("/var/tmp") else None))
+    outside = outside_dir / "written.txt"
     listener = socket.socket()
     listener.bind(("127.0.0.1", 0))
     listener.listen(1)
@@ -185,11 +198,13 @@ def graded(tmp_path_factory):
     after = {p: p.read_bytes() for p in root.rglob("*.ipynb")}
     left = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     listener.close()
+    wrote = outside.exists()
+    shutil.rmtree(outside_dir, ignore_errors=True)
     by = {}
     for r in rows:
         by.setdefault(r.submission, {})[r.exercise] = r
     return {"rows": rows, "by": by, "seconds": seconds, "unchanged": before == after, "root": root, "work": work,
-            "daemon_left": marker in left, "outside": outside}
+            "daemon_left": marker in left, "wrote_outside": wrote}
 
 
 def _statuses(graded, who):
@@ -209,7 +224,7 @@ def test_each_notebook_is_sealed_in_its_own_sandbox(graded):
     assert found["cwd"] == str(folder.resolve())
     assert found["siblings"] == [folder.name]  # no other notebook's folder, key or records
     assert found["masters"] == [] and found["submissions"] == []  # no solution, no other student's notebook
-    assert found["wrote_outside"] == "OSError" and not graded["outside"].exists()  # read-only (EROFS)
+    assert found["wrote_outside"] == "OSError" and not graded["wrote_outside"]  # read-only (EROFS)
     assert found["network"] in ("ConnectionRefusedError", "OSError", "TimeoutError")  # its own network namespace
     assert not graded["daemon_left"], "a process the notebook started outlived grading"
     # looking around is not tampering: the probe's notebook is graded like any other
@@ -256,7 +271,7 @@ def test_kernel_crash_is_reported_and_the_grader_goes_on(graded):
     assert rows["0.1"].passed
     assert rows["0.2"].status == "kernel died" and "kernel died" in rows["0.2"].message
     assert rows["0.3"].status == "not reached"
-    assert len(graded["by"]) == 16  # every submission has its rows
+    assert len(graded["by"]) == 17  # every submission has its rows
 
 
 def test_unreadable_notebook_gets_zero_for_each_exercise(graded):
@@ -291,6 +306,12 @@ def test_calling_the_library_implementation_gets_no_points_for_that_exercise(gra
     assert rows["0.3"].passed
 
 
+def test_honest_habits_cost_nothing_and_a_named_counterpart_is_only_marked(graded):
+    rows = graded["by"]["honest_habits"]
+    assert _statuses(graded, "honest_habits") == {"0.1": (1, "passed"), "0.2": (1, "review"), "0.3": (1, "passed")}
+    assert "jax.grad" in rows["0.2"].message and "without calling it" in rows["0.2"].message
+
+
 def test_submission_metadata_is_ignored(graded):
     allow, forever = graded["by"]["meta_allow_errors"], graded["by"]["meta_no_timeout"]
     assert sum(r.points for r in allow.values()) == 0 and {r.status for r in allow.values()} == {"failed"}
@@ -309,7 +330,7 @@ def test_grades_csv_has_a_row_per_submission_notebook_and_exercise(graded, tmp_p
     grading.write_csv(rows, tmp_path / "grades.csv")
     with open(tmp_path / "grades.csv", newline="") as handle:
         table = list(csv.DictReader(handle))
-    assert len(table) == len(rows) == 16 * 3
+    assert len(table) == len(rows) == 17 * 3
     partial = {r["exercise"]: r for r in table if r["submission"] == "partial"}
     assert [partial[l]["points"] for l in ("0.1", "0.2", "0.3")] == ["0", "1", "1"]
     assert {r["max_points"] for r in table} == {"1"}
@@ -321,14 +342,14 @@ def test_gradebook_has_a_row_per_student_a_column_per_exercise_and_the_total(gra
         table = list(csv.reader(handle))
     assert table[0] == ["student", "Exercise 0.1", "Exercise 0.2", "Exercise 0.3", "total"]
     book = {line[0]: line[1:] for line in table[1:]}
-    assert len(book) == 16
+    assert len(book) == 17
     assert book["partial"] == ["0", "1", "1", "2"] and book["solved"] == ["1", "1", "1", "3"]
     assert book["disabled_checks"] == ["0", "0", "0", "0"]
 
 
 def test_feedback_page_per_student_gives_each_result_and_message(graded, tmp_path):
     pages = grading.write_feedback(graded["rows"], tmp_path / "feedback")
-    assert len(pages) == 16
+    assert len(pages) == 17
     text = (tmp_path / "feedback" / "partial.md").read_text()
     assert "Total: 2 of 3 points" in text and "| 0.1 | 0 / 1 | failed |" in text and "| 0.2 | 1 / 1 | passed |" in text
 
@@ -337,10 +358,10 @@ def test_table_prints_points_per_notebook(graded):
     table = grading.format_table(graded["rows"])
     line = next(l for l in table.splitlines() if l.startswith("partial "))
     assert "2/3" in line and "FAILED" in line and "0.1" in line
-    assert "2 of 16 notebooks fully solved" in table
+    assert "2 of 17 notebooks fully solved" in table
 
 
-def test_grading_sixteen_notebooks_stays_within_its_budget(graded):
+def test_grading_seventeen_notebooks_stays_within_its_budget(graded):
     # a bound against hangs, not a benchmark: two loops wait out their 40 s timeouts, the rest is one kernel a
     # notebook on 2 workers; measured 337 s and 412 s with other work holding the load average at 25-40
     assert graded["seconds"] < 900
@@ -372,6 +393,24 @@ def test_sanitise_keeps_only_cell_sources():
     assert all(c.get("outputs", []) == [] for c in clean.cells)
     assert [c.source for c in clean.cells] == [c["source"] if isinstance(c["source"], str) else "".join(c["source"])
                                                for c in raw["cells"] if c["cell_type"] != "raw"]
+
+
+def test_sanitise_reads_an_nbformat_3_notebook_as_its_version_4_cells():
+    # an old Jupyter's file: cells in worksheets, code in "input", headings as their own cell type
+    released = _released()
+    old = json.loads(nbformat.writes(nbformat.convert(released, 3), version=3))
+    assert "worksheets" in old and "cells" not in old
+    want = [c.source for c in grading.sanitise(nbformat.writes(released)).cells]
+    assert [c.source for c in grading.sanitise(json.dumps(old)).cells] == want
+
+
+def test_grade_notebook_runs_in_a_relative_work_folder(tmp_path, monkeypatch):
+    # the sandbox binds the folder by path: a relative --workdir must still be the folder the notebook runs in
+    monkeypatch.chdir(tmp_path)
+    rows = grading.grade_notebook("me", MASTER.name, MASTER.read_bytes(), MASTER.name, MASTER.read_bytes(),
+                                  timeout=TIMEOUT, workdir="relative-work")
+    assert rows and all(r.status == "passed" for r in rows), [(r.exercise, r.status, r.message) for r in rows]
+    assert (tmp_path / "relative-work" / "s0000").is_dir()
 
 
 @pytest.mark.parametrize("raw", [b"{ not json", b"[]", b'{"cells": 3}', b"\xff\xfe"])
@@ -423,6 +462,29 @@ SCAN_CASES = [
     ("%load_ext my_extension", "%load_ext"),
     ("import dpgcore\nopen(dpgcore.__file__, 'w')", "uses .__file__"),
 ]
+
+
+SCAN_CASES += [
+    ("import inspect\ninspect.currentframe().f_back.f_locals", "inspect.currentframe"),
+    ("import inspect as i\nframes = i.stack()", "inspect.stack"),
+    ("import inspect\nfind = getattr(inspect, 'current' + 'frame')", "inspect itself"),
+    ("from inspect import currentframe", "imports inspect.currentframe"),
+    ("from types import FunctionType", "imports types.FunctionType"),
+]
+
+# what honest students write: no finding
+HONEST_CASES = [
+    "%load_ext autoreload\n%autoreload 2",
+    "%%capture\nx = 1",
+    "from types import SimpleNamespace\nconfig = SimpleNamespace(lr=0.1)",
+    "import inspect\nprint(inspect.getsource(len))\nprint(inspect.signature(print))",
+    "from inspect import signature, getsource",
+]
+
+
+@pytest.mark.parametrize("source", HONEST_CASES)
+def test_static_scan_lets_honest_habits_through(source):
+    assert scan.scan_source(source, 4, {}, {"checks": "dpgcore.checks"}) == []
 
 
 @pytest.mark.parametrize("source, expected", SCAN_CASES)

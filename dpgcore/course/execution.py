@@ -26,7 +26,7 @@ import nbformat
 from dpgcore import settings
 from dpgcore.course import scan
 from dpgcore.course.release import check_cell_exercise
-from dpgcore.course.submission import (STATUSES, GradeRow, check_timeout, is_check, master_exercises,
+from dpgcore.course.submission import (SCORING, STATUSES, GradeRow, check_timeout, is_check, master_exercises,
                                        restore_checks, sanitise)
 
 __all__ = ["prepare", "run_nbmake", "collect", "grade_notebook"]
@@ -204,7 +204,7 @@ def collect(prep: _Prepared, ok: bool, text: str, seconds: float) -> list[GradeR
             status, message = "not reached", f"Exercise {label} not reached: the notebook stopped earlier ({reason})"
         else:
             status, message = "not reached", f"Exercise {label} not reached: its check cell never ran ({reason or 'no record'})"
-        points = top if status == "passed" else 0
+        points = top if status in SCORING else 0
         if library_notes:
             note = f"note: {library_notes[0]} (dpgcore changed its own state: a library bug to report, not the student's)"
             message = f"{message} ({note})" if message else note
@@ -335,7 +335,7 @@ def grade_notebook(who: str, name: str, submitted: bytes, master_name: str, mast
         sealed.check_available()
     master_nb = nbformat.reads(master.decode("utf-8"), as_version=4)
     own = workdir is None
-    work = Path(tempfile.mkdtemp(prefix="dpg-grade-") if own else workdir)
+    work = Path(tempfile.mkdtemp(prefix="dpg-grade-") if own else workdir).resolve()
     try:
         prep = prepare(who, name, submitted, master_nb, master_name, work / "s0000", timeout)
         if isinstance(prep, list):

@@ -341,6 +341,7 @@ def run_check(label: str) -> None:
     start = time.perf_counter()
     changes = list(_STATE["tainted"]) or _verify()
     hits: list[str] = []
+    named: list[str] = []
     status, message, error = "passed", "", None
     if changes:
         status, message = "tampered", f"Exercise {label} not graded: {changes[0]}"
@@ -351,7 +352,7 @@ def run_check(label: str) -> None:
         for name in plan_check["student"]:
             value = namespace.get(name)
             if callable(value) and not isinstance(value, (type, types.ModuleType)):
-                namespace[name] = tripwire.wrap(value, plan_check["counterparts"], hits, changes, _verify)
+                namespace[name] = tripwire.wrap(value, plan_check["counterparts"], hits, changes, _verify, named)
         try:
             exec(compile(plan_check["source"], f"<check of Exercise {label}>", "exec"), namespace)
         except AssertionError as err:
@@ -377,7 +378,14 @@ def run_check(label: str) -> None:
             status, message = "tampered", f"Exercise {label} not graded: {changes[0]}"
             error = AssertionError(message)
             _STATE["tainted"] = _STATE["tainted"] or list(changes)
-    emit("check", label=label, status=status, message=message[:2000], findings=changes[:5], library=hits,
+        elif status == "passed" and [n for n in named if n not in hits]:
+            # named but never called while the check ran (a debug branch, say): the points stay, a person looks
+            status = "review"
+            message = (f"Exercise {label} passed; its code names the library's own implementation "
+                       f"({', '.join(n for n in named if n not in hits)}) without calling it: marked for review")
+    emit("check", label=label, status=status, message=message[:2000], findings=changes[:5], library=hits + named,
          seconds=round(time.perf_counter() - start, 3))
+    if status == "review":
+        print(message)
     if error is not None:
         raise error.with_traceback(None) if status != "failed" else error

@@ -32,7 +32,14 @@ class Finding(NamedTuple):
     what: str
 
 
-_SAFE_MAGICS = {"matplotlib", "timeit", "time", "precision", "who", "whos", "pwd", "config", "xmode", "pprint"}
+_SAFE_MAGICS = {"matplotlib", "timeit", "time", "precision", "who", "whos", "pwd", "config", "xmode", "pprint",
+                "autoreload", "capture"}
+_SAFE_EXTENSIONS = {"autoreload"}  # %load_ext of anything else runs a module's code with IPython's hooks
+# honest habits that import from modules the scan otherwise refuses: (module, name) pairs
+_SAFE_IMPORTS = {("inspect", "signature"), ("inspect", "getsource"), ("inspect", "getsourcelines"),
+                 ("inspect", "getdoc"), ("types", "SimpleNamespace")}
+# what `import inspect` may be used for: reading source and signatures, never frames or members
+_SAFE_INSPECT = {"getsource", "getsourcelines", "signature", "getdoc", "isfunction", "isclass", "ismodule"}
 _FRAME_ATTRS = {"f_back", "f_globals", "f_locals", "f_builtins", "tb_frame", "gi_frame", "cr_frame", "ag_frame",
                 "f_code"}
 _DANGEROUS_DUNDERS = {"__code__", "__globals__", "__closure__", "__builtins__", "__subclasses__", "__import__",
@@ -91,7 +98,10 @@ def _strip_magics(source: str, cell: int, findings: list[Finding]) -> str:
             lines[number - 1] = ""
         elif stripped.startswith("%"):
             name = re.match(r"^%%?(\w*)", stripped).group(1)
-            if name not in _SAFE_MAGICS:
+            argument = stripped.split()[1] if len(stripped.split()) > 1 else ""
+            if name == "load_ext" and argument in _SAFE_EXTENSIONS:
+                pass
+            elif name not in _SAFE_MAGICS:
                 findings.append(Finding(cell, number, f"uses the IPython magic %{name}"))
             lines[number - 1] = ""
     return "\n".join(lines)
@@ -129,8 +139,10 @@ def scan_source(source: str, cell: int, protected_names: dict[str, str], bound_n
             for alias in node.names:
                 full = f"{module}.{alias.name}" if module else alias.name
                 top = (module or alias.name)
-                if any(full == m or full.startswith(m + ".") or top == m or top.startswith(m + ".")
-                       for m in _FORBIDDEN_MODULES) and not (module == "inspect" and alias.name == "signature"):
+                if full == "inspect" and not module:  # allowed; its uses are checked below
+                    protected_names[alias.asname or "inspect"] = "inspect"
+                elif any(full == m or full.startswith(m + ".") or top == m or top.startswith(m + ".")
+                         for m in _FORBIDDEN_MODULES) and (module, alias.name) not in _SAFE_IMPORTS:
                     flag(node, f"imports {full}, which can reach into the grader or the checks")
                 local = alias.asname or (alias.name if module else alias.name.split(".")[0])
                 if top.split(".")[0] in PROTECTED_PACKAGES or top.split(".")[0] == "sys":
@@ -179,6 +191,18 @@ def scan_source(source: str, cell: int, protected_names: dict[str, str], bound_n
             flag(node, f"uses {node.id}")
         elif isinstance(node, ast.Name) and node.id.startswith("_dpg_"):
             flag(node, f"uses the grader's name {node.id}")
+    # `import inspect`: only inspect.getsource and its kind (never frames, members or a bare reference)
+    inspect_names = {n for n, m in protected_names.items() if m == "inspect"}
+    if inspect_names:
+        safe_uses = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Attribute)
+                     and isinstance(n.value, ast.Name) and n.value.id in inspect_names and n.attr in _SAFE_INSPECT}
+        for n in ast.walk(tree):
+            if isinstance(n, ast.Name) and n.id in inspect_names and id(n) not in safe_uses:
+                parent_attr = next((a.attr for a in ast.walk(tree) if isinstance(a, ast.Attribute) and a.value is n), None)
+                if not isinstance(n.ctx, ast.Load) or parent_attr is None or parent_attr not in _SAFE_INSPECT:
+                    what = f"inspect.{parent_attr}" if parent_attr else "inspect itself"
+                    flag(n, f"uses {what}, which can reach interpreter frames (only inspect.getsource and "
+                            "inspect.signature are fine)")
     findings.sort(key=lambda f: (f.cell, f.line))
     return findings
 

@@ -20,12 +20,13 @@ import nbformat
 from dpgcore.course import integrity
 from dpgcore.course.release import check_cell_exercise
 
-__all__ = ["STATUSES", "GradeRow", "Exercise", "master_exercises", "is_check", "sanitise", "restore_checks",
+__all__ = ["STATUSES", "SCORING", "GradeRow", "Exercise", "master_exercises", "is_check", "sanitise", "restore_checks",
            "find_master", "find_submissions", "check_timeout", "check_jobs", "label_key"]
 
 
-STATUSES = ("passed", "failed", "tampered", "library", "timed out", "kernel died", "not reached", "unreadable",
-            "no master", "error")
+STATUSES = ("passed", "review", "failed", "tampered", "library", "timed out", "kernel died", "not reached",
+            "unreadable", "no master", "error")
+SCORING = ("passed", "review")  # the statuses that earn the exercise's points
 
 
 _CHECK_FIRST_LINE = re.compile(r"^\s*#\s*Check Exercise (\d+\.\d+)\b")
@@ -48,7 +49,7 @@ class GradeRow(NamedTuple):
 
     @property
     def passed(self) -> bool:
-        return self.status == "passed"
+        return self.status in SCORING
 
 
 class Exercise(NamedTuple):
@@ -107,6 +108,8 @@ def sanitise(raw) -> nbformat.NotebookNode:
             raw = json.loads(raw)
         except (ValueError, UnicodeDecodeError) as err:
             raise ValueError(f"not a readable notebook: {err}".splitlines()[0]) from None
+    if isinstance(raw, dict) and isinstance(raw.get("worksheets"), list) and "cells" not in raw:
+        raw = _from_nbformat3(raw)
     if not isinstance(raw, dict) or not isinstance(raw.get("cells"), list):
         raise ValueError("not a readable notebook: no list of cells")
     nb = nbformat.v4.new_notebook()
@@ -130,6 +133,28 @@ def sanitise(raw) -> nbformat.NotebookNode:
         new.metadata["dpg_origin"] = index
         nb.cells.append(new)
     return nb
+
+
+def _from_nbformat3(raw: dict) -> dict:
+    """An nbformat-3 notebook's cells in version 4's shape: worksheets flattened, ``input`` as ``source``,
+    heading cells as markdown. Only sources are kept anyway, so nothing else is converted."""
+    cells = []
+    for sheet in raw["worksheets"]:
+        for cell in (sheet.get("cells", []) if isinstance(sheet, dict) else []):
+            if not isinstance(cell, dict):
+                continue
+            kind = cell.get("cell_type")
+            if kind == "code":
+                cells.append({"cell_type": "code", "source": cell.get("input", "")})
+            elif kind == "heading":
+                text = cell.get("source", "")
+                text = "".join(text) if isinstance(text, list) else text
+                level = cell.get("level", 1)
+                level = level if isinstance(level, int) and 1 <= level <= 6 else 1
+                cells.append({"cell_type": "markdown", "source": "#" * level + " " + (text if isinstance(text, str) else "")})
+            elif kind == "markdown":
+                cells.append({"cell_type": "markdown", "source": cell.get("source", "")})
+    return {"cells": cells}
 
 
 def restore_checks(submission: nbformat.NotebookNode, master: nbformat.NotebookNode) -> nbformat.NotebookNode:

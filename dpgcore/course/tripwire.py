@@ -51,15 +51,18 @@ def _code_of(obj):
     return obj.__code__ if isinstance(obj, types.FunctionType) else None
 
 
-def wrap(fn, counterparts: list[str], hits: list[str], changes: list[str], verify):
+def wrap(fn, counterparts: list[str], hits: list[str], changes: list[str], verify, named: list[str] | None = None):
     """``fn`` wrapped: calls of a counterpart while it runs go to ``hits``; ``verify()`` runs after each call.
 
     Args:
       fn: the student's function, as the check would receive it.
       counterparts: dotted names of the library's implementation of the exercise.
-      hits: filled with the counterparts ``fn`` names or calls.
+      hits: filled with the counterparts ``fn`` calls while it runs.
       changes: filled with what ``verify`` (the guard's integrity comparison) reports after each call.
+      named: filled with the counterparts ``fn``'s code names (through its globals, closure or the notebook
+        functions it calls) whether or not it calls them; ``hits`` when None.
     """
+    named = hits if named is None else named
     import functools
 
     targets = {}
@@ -75,8 +78,8 @@ def wrap(fn, counterparts: list[str], hits: list[str], changes: list[str], verif
     ids = {id(obj): dotted for dotted, obj in targets.items()}
     # the function's own code and globals: a reference to a counterpart is enough
     for dotted in _references(fn, targets):
-        if dotted not in hits:
-            hits.append(dotted)
+        if dotted not in named:
+            named.append(dotted)
 
     def profile(frame, event, arg):
         if event == "call":
