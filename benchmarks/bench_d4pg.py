@@ -31,7 +31,7 @@ def _run(job):
     config = d4pg.d4pg_config(env_id, n_actors=n_actors)
     tc = rl.TrainConfig(total_steps=steps, eval_every=1000, solve_threshold=threshold, stop_at_threshold=stop, progress=False)
     cpu0 = time.process_time()
-    record = d4pg.train_d4pg(env_id, config, tc, seed=seed).record
+    record = rl.train(env_id, config, tc, seed=seed).record  # the one loop, with D4PG's learner
     record["cpu_seconds"] = time.process_time() - cpu0
     return record
 

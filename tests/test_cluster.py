@@ -122,12 +122,11 @@ def test_no_scheduler_at_the_address_is_one_line(tmp_path):
 
 def test_train_many_on_the_cluster_gives_the_local_records(scheduler):
     from dpgcore import rl
-    from dpgcore.rl import distributed
 
     config = rl.TrainConfig(total_steps=300, warmup_steps=200, eval_every=150, eval_episodes=1)
     agents = {"ddpg": rl.ddpg_config(), "td3": rl.td3_config()}
     local = rl.train_many("Pendulum-v1", agents, config, seeds=[4, 1], workers=1, progress=False)
-    remote = distributed.train_many_on_cluster("Pendulum-v1", agents, config, [4, 1], scheduler, progress=False)
+    remote = rl.train_many("Pendulum-v1", agents, config, seeds=[4, 1], scheduler=scheduler, progress=False)
     timing = {"wall_seconds", "train_seconds", "env_steps_per_second", "seconds_to_solve", "process_seconds_to_solve",
               "n_compilations", "n_cache_hits", "compile_seconds"}
     for name in agents:

@@ -212,12 +212,46 @@ def test_d4pg_config_knows_the_supports_and_rejects_unknown_environments():
 def test_a_short_run_is_reproducible_and_records_what_the_design_asks(n_actors, prioritized):
     config = d4pg.d4pg_config("InvertedPendulum-v5", n_actors=n_actors, prioritized=prioritized)
     tc = rl.TrainConfig(total_steps=900, warmup_steps=300, chunk=50, eval_every=450, eval_episodes=2, progress=False)
-    a = d4pg.train_d4pg("InvertedPendulum-v5", config, tc, seed=3).record
-    b = d4pg.train_d4pg("InvertedPendulum-v5", config, tc, seed=3).record
-    assert a["eval_returns"] == b["eval_returns"]  # same seed, same numbers
-    for key in ("algo", "env", "seed", "steps", "eval_returns", "wall_seconds", "env_steps_per_second", "clipped_mass"):
+    a = rl.train("InvertedPendulum-v5", config, tc, seed=3).record
+    b = rl.train("InvertedPendulum-v5", config, tc, seed=3).record
+    assert a["eval_returns"] == b["eval_returns"] and a["clipped_mass"] == b["clipped_mass"]  # same seed, same numbers
+    for key in ("algo", "env", "seed", "steps", "eval_returns", "wall_seconds", "env_steps_per_second", "clipped_mass", "n_actors"):
         assert key in a
-    assert a["algo"] == "d4pg" and a["steps"] == [450, 900] and a["n_updates"] == 600
+    assert a["algo"] == "d4pg" and a["steps"] == [450, 900] and a["n_updates"] == 600 and a["n_actors"] == n_actors
+    assert len(a["clipped_mass"]) == 2 and all(0.0 <= c <= 1.0 for c in a["clipped_mass"])
+
+
+def test_d4pg_value_states_compare_the_critics_mean_with_monte_carlo_returns():
+    # the one loop gives D4PG the value diagnostics too (its own train loop ignored value_states)
+    config = d4pg.d4pg_config("InvertedPendulum-v5")
+    tc = rl.TrainConfig(total_steps=600, warmup_steps=300, eval_every=300, eval_episodes=1, progress=False, value_states=3, value_horizon=20)
+    result = rl.train("InvertedPendulum-v5", config, tc, seed=1)
+    record = result.record
+    assert len(record["q_estimates"]) == len(record["mc_returns"]) == 2
+    # InvertedPendulum pays 1 per step: 20 steps from an upright start return at most sum 0.99^t, and the critic's
+    # mean lies in the support [0, 100]
+    assert all(0.0 < mc <= (1 - 0.99**20) / 0.01 + 1e-9 for mc in record["mc_returns"])
+    assert all(0.0 <= q <= 100.0 for q in record["q_estimates"])
+    obs = result.buffer.obs[:4]
+    expected = d4pg.critic_distribution(result.state, obs, rl.networks.actor_apply(result.state.actor, obs, result.state.action_scale,
+                                                                                    result.state.action_offset), config) @ config.support
+    np.testing.assert_allclose(d4pg.policy_value(result.state, obs, config), expected, rtol=1e-6)
+
+
+def test_d4pg_learner_samples_new_slots_at_the_largest_priority_and_writes_priorities_back(rng):
+    config = d4pg.d4pg_config("InvertedPendulum-v5", batch_size=8)
+    learner = config.learner(64)
+    buf = replay_init(learner.capacity, 1, 1)
+    for t in range(40):
+        buf = replay_add(buf, [t], [0.0], 1.0, [t + 1], False, False)
+    sampler = learner.sampler_init(learner.capacity)
+    sampler, batches, idx = learner.sample(sampler, buf, rng, 3, 40, 1000)
+    tree = sampler[0].tree
+    assert batches.obs.shape == (3, 8, 1) and idx.shape == (3, 8)
+    np.testing.assert_array_equal(tree.leaves[:40], 1.0)  # every written slot, at the initial maximum priority
+    np.testing.assert_array_equal(tree.leaves[40:], 0.0)  # and none that was not written
+    sampler = learner.write_back(sampler, idx[:1], {"priority": np.full((1, 8), 3.0)})
+    assert tree.get(idx[0]).min() == pytest.approx((3.0 + config.priority_eps) ** config.alpha)
 
 
 def test_the_critics_scatter_projection_equals_the_theory_projection(rng):

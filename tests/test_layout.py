@@ -128,3 +128,20 @@ def test_no_library_function_rebinds_a_module_global():
                             and isinstance(target.value.func, ast.Name) and target.value.func.id == "globals"):
                         found.append(f"{module}:{node.lineno} globals()[...] assigned")
     assert not found, "module globals rebound at run time (use a holder bound once): " + "; ".join(found)
+
+
+def test_no_algorithm_module_imports_the_loop_that_runs_it():
+    # an algorithm is a config with .learner() (dpgcore.rl.learner); the loop and the sweep run any of them
+    algorithms = ["dpgcore.rl.agent", "dpgcore.rl.d4pg", "dpgcore.rl.mimic", "dpgcore.rl.learner"]
+    runners = {"dpgcore.rl.loop", "dpgcore.rl.sweep"}
+
+    def reached(module, seen):
+        for d in GRAPH.get(module, ()):
+            if d not in seen:
+                seen.add(d)
+                reached(d, seen)
+        return seen
+
+    for module in algorithms:
+        assert module in GRAPH, f"{module} is gone: update this test's list of algorithm modules"
+        assert not reached(module, set()) & runners, f"{module} imports the training loop that runs it"

@@ -320,14 +320,35 @@ def test_train_command_writes_the_record(tmp_path):
     assert bad.returncode == 2 and "unknown environment 'Nope-v0'" in bad.stderr
 
 
-def test_map_in_processes_keeps_the_order_of_the_jobs_with_one_or_two_workers():
-    import math
+def _final_return_twice(result):
+    """A measure for the sweep's test: a field computed from the run's result, in the process that trained it."""
+    return {"twice_final": 2 * result.record["eval_returns"][-1], "buffer_size": int(result.buffer.size)}
 
-    from dpgcore.rl.loop import map_in_processes, records_by_name
 
-    assert map_in_processes(math.sqrt, [9.0, 1.0, 4.0], workers=2) == [3.0, 1.0, 2.0]
-    assert map_in_processes(math.sqrt, [9.0, 1.0], workers=1) == [3.0, 1.0]
-    assert records_by_name([("b", 1), ("a", 2), ("b", 3)], ["a", "b"]) == {"a": [2], "b": [1, 3]}
+@pytest.mark.parametrize("workers", [1, 2])
+def test_train_many_adds_the_measured_fields_and_takes_runs_with_their_own_configs(workers):
+    config = rl.TrainConfig(total_steps=300, warmup_steps=300, eval_every=300, eval_episodes=1)
+    longer = rl.TrainConfig(total_steps=400, warmup_steps=300, eval_every=200, eval_episodes=1)
+    runs = rl.train_many("Pendulum-v1", {"a": rl.ddpg_config(), "b": rl.Run(rl.td3_config(), longer), "c": (rl.ddpg_config(), longer)},
+                         config, seeds=[2], workers=workers, measure=_final_return_twice, progress=False)
+    assert [r["steps"] for r in runs["a"]] == [[300]] and [r["steps"] for r in runs["b"]] == [[200, 400]] == [r["steps"] for r in runs["c"]]
+    for records in runs.values():
+        for r in records:
+            assert r["twice_final"] == 2 * r["eval_returns"][-1] and r["buffer_size"] == r["steps"][-1]
+    with pytest.raises(ValueError, match="run 'x' must be an algorithm's config"):
+        rl.train_many("Pendulum-v1", {"x": 3}, config, seeds=[0])
+
+
+def test_train_refuses_a_config_without_a_learner():
+    with pytest.raises(ValueError, match="agent_config must be an algorithm's config with a learner"):
+        rl.train("Pendulum-v1", rl.TrainConfig(), rl.TrainConfig(total_steps=10))
+
+
+def test_learners_of_equal_configs_are_equal_so_the_loop_compiles_once():
+    assert rl.td3_config().learner(100) == rl.td3_config().learner(100)
+    assert hash(rl.td3_config().learner(100)) == hash(rl.td3_config().learner(100))
+    assert rl.td3_config().learner(100) != rl.ddpg_config().learner(100)
+    assert rl.d4pg.d4pg_config("InvertedPendulum-v5", n_actors=3).learner(100).capacity == 102  # a multiple of the actors
 
 
 def test_monte_carlo_returns_are_the_same_from_reused_environments():

@@ -1,10 +1,14 @@
-"""Deep deterministic policy gradients in JAX: DDPG and TD3 on MuJoCo pendulums.
+"""Deep deterministic policy gradients in JAX: DDPG, TD3, Search & Mimic, D4PG, on MuJoCo pendulums and Reacher.
 
-One implementation of networks (``networks``), replay (``replay``) and the update
-rule (``agent``: TD3 is DDPG with three switches), a fast host-side training
-loop (``train``), Monte Carlo value estimates (``values``) and plots (``plots``).
-Everything here is float32, although the theory modules turn JAX's x64 switch on
-(``dpgcore._float64``): parameters, buffers and observations are created as float32.
+One implementation of networks (``networks``), replay (uniform ``replay``, ``nstep``
+windows, prioritized ``per``), the update rules (``agent``: TD3 is DDPG with three
+switches, ``mimic`` a fourth; ``d4pg``: a categorical critic), each algorithm a config
+whose ``learner(capacity)`` (``learner``) the one training loop runs (``train``), the
+one sweep over runs and seeds (``train_many``, ``sweep``), evaluation, Monte Carlo
+value estimates (``values``), what the labs measure and print (``measures``,
+``claims``) and plots (``plots``). Everything here is float32, although the theory
+modules turn JAX's x64 switch on (``dpgcore._float64``): parameters, buffers and
+observations are created as float32.
 
 Importing this package turns on JAX's persistent compilation cache (one setting,
 ``DPGCORE_COMPILE_CACHE``: see :mod:`dpgcore.rl.compile_cache`), so every process
@@ -20,13 +24,15 @@ xla_threads.limit()
 
 from dpgcore.rl.agent import AgentConfig, AgentState, agent_init, ddpg_config, td3_config, update, update_many, with_student_code
 from dpgcore.rl.envs import SUPPORTED_ENVS, make_env
+from dpgcore.rl.learner import Learner
 from dpgcore.rl.replay import Batch, ReplayBuffer, replay_add, replay_init, replay_sample
 from dpgcore.rl.plots import curve_band, plot_learning_curves, plot_value_error
-from dpgcore.rl.loop import TrainConfig, TrainResult, evaluate, train, train_many
-from dpgcore.rl import d4pg, nstep, per  # noqa: E402  (D4PG: rl.d4pg.train_d4pg, rl.per.SumTree, rl.nstep.nstep_batch)
+from dpgcore.rl.loop import TrainConfig, TrainResult, evaluate, train
+from dpgcore.rl.sweep import Run, train_many
+from dpgcore.rl import d4pg, nstep, per  # noqa: E402  (D4PG: rl.d4pg.d4pg_config, rl.per.SumTree, rl.nstep.nstep_batch)
 
 __all__ = [
     "AgentConfig", "AgentState", "agent_init", "ddpg_config", "td3_config", "update", "update_many", "with_student_code",
-    "SUPPORTED_ENVS", "make_env", "Batch", "ReplayBuffer", "replay_add", "replay_init", "replay_sample",
-    "TrainConfig", "TrainResult", "evaluate", "train", "train_many", "curve_band", "plot_learning_curves", "plot_value_error",
+    "SUPPORTED_ENVS", "make_env", "Batch", "ReplayBuffer", "replay_add", "replay_init", "replay_sample", "Learner",
+    "TrainConfig", "TrainResult", "evaluate", "train", "train_many", "Run", "curve_band", "plot_learning_curves", "plot_value_error",
 ]

@@ -36,6 +36,7 @@ import optax
 
 from dpgcore import _validate
 from dpgcore.rl import mimic
+from dpgcore.rl.learner import Bound, Learner, no_sampler, no_write_back, uniform_sample
 from dpgcore.rl.networks import actor_apply, actor_init, critic_apply, critic_init
 from dpgcore.rl.replay import Batch
 
@@ -143,6 +144,13 @@ class AgentConfig(LearnerConfig):
     def optimizers(self):
         """Adam for the actor (with epsilon ``actor_eps``: notebooks 09 and 10) and for the critic."""
         return optax.adam(self.actor_lr, eps=self.actor_eps), optax.adam(self.critic_lr)
+
+    def learner(self, capacity: int) -> Learner:
+        """DDPG or TD3 (with its switches) as :func:`dpgcore.rl.train` runs it: one environment, uniform replay
+        of ``capacity`` transitions, :func:`update_many` on each chunk."""
+        _validate.integer(capacity, "capacity", 1)
+        return Learner("td3" if self.clipped_double_q else "ddpg", Bound(_agent_init, self), Bound(update_many, self),
+                       Bound(uniform_sample, self), Bound(no_write_back, self), Bound(no_sampler, self), 1, int(capacity))
 
 
 def ddpg_config(**overrides) -> AgentConfig:

@@ -39,14 +39,11 @@ def train_command(args) -> int:
         from dpgcore.rl.pixel_envs import make_observation_spec
 
         obs_wrapper = make_observation_spec(obs, seed=args.seed, env_id=args.env)
-    if args.algo == "d4pg":  # its own loop: categorical critic, n-step targets, prioritized replay
-        from dpgcore.rl.d4pg import d4pg_config, train_d4pg
+    if args.algo == "d4pg":  # the same loop with D4PG's learner: categorical critic, n-step targets, prioritized replay
+        from dpgcore.rl.d4pg import d4pg_config
 
-        if obs_wrapper is not None:
-            raise ValueError("--algo d4pg trains on the state observation only; drop --obs")
-        result = train_d4pg(args.env, d4pg_config(args.env), config, seed=args.seed)
-    else:
-        result = train(args.env, agent, config, seed=args.seed, algo=args.algo, obs_wrapper=obs_wrapper)
+        agent = d4pg_config(args.env)
+    result = train(args.env, agent, config, seed=args.seed, algo=args.algo, obs_wrapper=obs_wrapper)
     rec = result.record
     for step, ret in zip(rec["steps"], rec["eval_returns"]):
         print(f"step {step:7d}  mean return over {rec['train_config']['eval_episodes']} episodes {ret:10.1f}")

@@ -30,28 +30,24 @@ from __future__ import annotations
 
 import functools
 import math
-import time
-from dataclasses import asdict, dataclass, replace
-from typing import NamedTuple
+from dataclasses import dataclass, replace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from tqdm import tqdm
 
-from dpgcore.rl import compile_cache
+from dpgcore import _validate
 from dpgcore.rl.agent import LearnerConfig, AgentState, check_action_bounds, polyak_update
-from dpgcore.rl.envs import SOLVED_AT, make_env
-from dpgcore.rl.loop import TrainConfig, TrainResult, evaluate
+from dpgcore.rl.learner import Bound, Learner
 from dpgcore.rl.networks import actor_apply, actor_init, mlp_apply, mlp_init
 from dpgcore.rl.nstep import NStepBatch, nstep_batch
 from dpgcore.rl.per import PrioritizedSampler, beta_schedule
-from dpgcore.rl.replay import replay_add, replay_init
+from dpgcore.rl.replay import ReplayBuffer
 
 __all__ = [
     "SUPPORTS", "D4PGConfig", "d4pg_config", "d4pg_init", "categorical_target", "d4pg_update", "d4pg_update_many",
-    "critic_distribution", "train_d4pg", "discounted_returns", "project_to_support",
+    "critic_distribution", "policy_value", "project_to_support",
 ]
 
 # (v_min, v_max) per environment at gamma = 0.99: InvertedPendulum pays 1 per step, so returns lie in [0, 100];
@@ -88,6 +84,18 @@ class D4PGConfig(LearnerConfig):
     @property
     def support(self) -> jax.Array:
         return jnp.linspace(self.v_min, self.v_max, self.n_atoms, dtype=jnp.float32)
+
+    def learner(self, capacity: int) -> Learner:
+        """D4PG as :func:`dpgcore.rl.train` runs it: ``n_actors`` environments in lockstep, a buffer of ``capacity``
+        transitions rounded up to a multiple of them, n-step windows drawn by priority (or uniformly), the new
+        priorities written back after each chunk (so sampling uses priorities one chunk stale), and the target
+        mass clipped off the support recorded at each evaluation (``clipped_mass``)."""
+        _validate.integer(capacity, "capacity", 1)
+        K = self.n_actors
+        return Learner("d4pg", Bound(_d4pg_init, self), Bound(_learner_update_many, self), Bound(_sample, self),
+                       Bound(_write_back, self), Bound(_sampler_init, self), K, K * math.ceil(int(capacity) / K),
+                       host_metrics=("priority", "clipped_mass"), record_metrics=("clipped_mass",),
+                       policy_value=Bound(policy_value, self))
 
 
 def d4pg_config(env_id: str, **overrides) -> D4PGConfig:
@@ -202,145 +210,40 @@ def d4pg_update_many(state: AgentState, batches: NStepBatch, config: D4PGConfig)
     return jax.lax.scan(lambda s, b: _update(s, b, config), state, batches)
 
 
-def train_d4pg(env_id: str, config: D4PGConfig, train_config: TrainConfig = TrainConfig(), seed: int = 0) -> TrainResult:
-    """Train D4PG; the record has the fields of :func:`dpgcore.rl.train`'s plus ``clipped_mass`` and ``n_actors``.
-
-    ``train_config.total_steps`` counts env steps over all actors; one gradient update per env step after
-    ``warmup_steps``, in fused chunks of ``chunk`` updates. Exploration is i.i.d. Gaussian with
-    ``exploration_sigma`` (the other kinds of :class:`TrainConfig` are not used here). Priorities computed in a
-    chunk are written back when the next chunk is dispatched: sampling uses priorities one chunk stale.
-    """
-    if train_config.exploration != "gaussian":
-        raise ValueError(f"train_d4pg explores with Gaussian noise; got exploration={train_config.exploration!r}")
-    start = time.perf_counter()
-    compiled = compile_cache.compile_stats()
-    K = config.n_actors
-    envs = [make_env(env_id) for _ in range(K)]
-    eval_envs = [make_env(env_id) for _ in range(train_config.eval_episodes)]
-    obs_dim, action_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]
-    low, high = envs[0].action_space.low.astype(np.float32), envs[0].action_space.high.astype(np.float32)
-    key = jax.random.key(seed)
-    key, k_init = jax.random.split(key)
-    state = d4pg_init(k_init, obs_dim, action_dim, low, high, config)
-    scale, offset = (high - low) / 2, (high + low) / 2
-    capacity = K * math.ceil((train_config.buffer_size or train_config.total_steps) / K)
-    buffer = replay_init(capacity, obs_dim, action_dim)
-    sampler = PrioritizedSampler(capacity, config.alpha, config.priority_eps) if config.prioritized else None
-    rng = np.random.default_rng(seed)
-    actor_np = jax.device_get(state.actor)
-    threshold = SOLVED_AT.get(env_id) if train_config.solve_threshold is None else float(train_config.solve_threshold)
-    record = {"algo": "d4pg", "env": env_id, "seed": seed, "steps": [], "eval_returns": [], "eval_return_std": [],
-              "clipped_mass": [], "n_actors": K, "solve_threshold": threshold, "steps_to_solve": None, "seconds_to_solve": None,
-              "process_seconds_to_solve": None,
-              "agent_config": asdict(config), "train_config": asdict(train_config)}
-    obs = np.stack([np.asarray(e.reset(seed=seed * 1000 + k)[0], np.float32) for k, e in enumerate(envs)])
-    eval_seconds, n_updates, pending, step, clipped = 0.0, 0, None, 0, float("nan")
-    next_update, next_eval = train_config.warmup_steps + train_config.chunk, train_config.eval_every
-    noise_scale = train_config.exploration_sigma * scale
-    new_slots: list = []  # written since the last chunk: they enter the sum tree at the next one
-    bar = tqdm(total=train_config.total_steps, disable=not train_config.progress, desc=f"d4pg {env_id} seed {seed}", leave=False)
-    while step < train_config.total_steps:
-        if step < train_config.warmup_steps:
-            actions = rng.uniform(low, high, size=(K, action_dim)).astype(np.float32)
-        else:
-            actions = _host_actor(actor_np, obs, scale, offset) + noise_scale * rng.standard_normal((K, action_dim)).astype(np.float32)
-            actions = np.clip(actions, low, high)
-        for k, env in enumerate(envs):
-            next_obs, reward, terminated, truncated, _ = env.step(actions[k])
-            new_slots.append(buffer.pointer)
-            buffer = replay_add(buffer, obs[k], actions[k], reward, next_obs, terminated, truncated)
-            obs[k] = env.reset()[0] if (terminated or truncated) else next_obs
-        step += K
-        if train_config.progress:
-            bar.update(K)
-
-        if step >= next_update:
-            next_update += train_config.chunk
-            if pending is not None:
-                actor_np, clipped = _collect_d4pg(pending, sampler)
-            shape = (train_config.chunk, config.batch_size)
-            if sampler is not None:
-                sampler.add(np.asarray(new_slots))  # new transitions at the maximum priority, one tree update per chunk
-                new_slots = []
-                idx, weight = sampler.sample(rng, shape, beta_schedule(step, train_config.total_steps, config.beta0))
-            else:
-                idx, weight = rng.integers(0, buffer.size, size=shape), None
-            batches = nstep_batch(buffer, idx, config.n_step, config.gamma, stride=K, weight=weight)
-            state, metrics = d4pg_update_many(state, batches, config)
-            pending = (state, metrics, idx, step)
-            n_updates += train_config.chunk
-
-        if step >= next_eval or step >= train_config.total_steps:
-            next_eval += train_config.eval_every
-            if pending is not None:
-                (actor_np, clipped), pending = _collect_d4pg(pending, sampler), None
-            t0 = time.perf_counter()
-            returns = evaluate(env_id, actor_np, scale, offset, train_config.eval_episodes, seed=10_000 * (seed + 1) + step, envs=eval_envs)
-            record["steps"].append(step)
-            record["eval_returns"].append(float(returns.mean()))
-            record["eval_return_std"].append(float(returns.std()))
-            record["clipped_mass"].append(clipped)
-            now = time.perf_counter()
-            eval_seconds += now - t0
-            bar.set_postfix(eval_return=f"{returns.mean():.1f}")
-            if threshold is not None and record["steps_to_solve"] is None and returns.mean() >= threshold:
-                record["steps_to_solve"], record["seconds_to_solve"] = step, now - start
-                if train_config.stop_at_threshold:
-                    break
-    bar.close()
-    wall = time.perf_counter() - start
-    record.update(wall_seconds=wall, train_seconds=wall - eval_seconds, env_steps_per_second=step / (wall - eval_seconds),
-                  n_updates=n_updates)
-    done = compile_cache.compile_stats()
-    record.update({name: done[name] - compiled[name] for name in done})
-    for e in envs + eval_envs:
-        e.close()
-    return TrainResult(record, state, buffer)
+def policy_value(state: AgentState, obs, config: D4PGConfig) -> jax.Array:
+    """The critic's mean return at ``(obs, mu(obs))``, ``(N,)``: what the Monte Carlo returns estimate."""
+    action = actor_apply(state.actor, obs, state.action_scale, state.action_offset)
+    return critic_distribution(state, obs, action, config) @ config.support
 
 
-def _host_actor(actor_np, obs, scale, offset):
-    x = obs
-    for W, b in actor_np[:-1]:
-        x = np.maximum(x @ W + b, 0.0)
-    W, b = actor_np[-1]
-    return offset + scale * np.tanh(x @ W + b)
+def _learner_update_many(state: AgentState, batches: NStepBatch, key, config: D4PGConfig):
+    return d4pg_update_many(state, batches, config)  # no randomness in the update: the key is not needed
 
 
-def _collect_d4pg(pending, sampler):
-    """Wait for a chunk; check its losses; write its priorities back; return the host actor and the clipped mass."""
-    state, metrics, idx, step = pending
-    actor, m = jax.device_get((state.actor, {k: metrics[k] for k in ("critic_loss", "actor_loss", "priority", "clipped_mass")}))
-    for name in ("critic_loss", "actor_loss"):
-        if not np.all(np.isfinite(m[name])):
-            raise FloatingPointError(f"d4pg {name.replace('_', ' ')} became non-finite in the chunk dispatched at env step {step}; "
-                                     "lower the learning rate, or check that the support contains the returns")
+def _sampler_init(capacity: int, config: D4PGConfig):
+    """``(sampler, transitions it has seen)``; None for uniform replay."""
+    return (PrioritizedSampler(capacity, config.alpha, config.priority_eps), 0) if config.prioritized else None
+
+
+def _sample(sampler, buffer: ReplayBuffer, rng: np.random.Generator, n_updates: int, step: int, total_steps: int,
+            config: D4PGConfig):
+    """``n_updates`` batches of n-step windows; the slots written since the last call enter the tree at the maximum priority."""
+    shape = (n_updates, config.batch_size)
+    if sampler is None:
+        idx, weight = rng.integers(0, buffer.size, size=shape), None
+    else:
+        per_sampler, seen = sampler
+        capacity = len(buffer.reward)
+        new = min(step - seen, capacity)  # step: transitions written so far, one per env step
+        if new > 0:
+            per_sampler.add((buffer.pointer - new + np.arange(new)) % capacity)
+        idx, weight = per_sampler.sample(rng, shape, beta_schedule(step, total_steps, config.beta0))
+        sampler = (per_sampler, step)
+    return sampler, nstep_batch(buffer, idx, config.n_step, config.gamma, stride=config.n_actors, weight=weight), idx
+
+
+def _write_back(sampler, idx, host_metrics: dict, config: D4PGConfig):
+    """The chunk's priorities, ``|E Y - E Z|`` per sample, into the sum tree."""
     if sampler is not None:
-        sampler.update(idx, m["priority"])
-    return actor, float(np.mean(m["clipped_mass"]))
-
-
-def discounted_returns(env_id: str, actor_np, action_scale, action_offset, gamma: float, n_episodes: int = 10, seed: int = 0):
-    r"""Monte Carlo :math:`\sum_t \gamma^t r_t` of ``n_episodes`` deterministic episodes, and their first observations.
-
-    What the critic's return distribution at the start state should be compared with; an episode that
-    hits its time limit is cut there (on InvertedPendulum-v5, after 1000 steps the tail is below 0.005% of the return).
-
-    Returns:
-      ``(returns (n_episodes,), first_obs (n_episodes, obs_dim))``.
-    """
-    envs = [make_env(env_id) for _ in range(n_episodes)]
-    obs = np.stack([np.asarray(e.reset(seed=seed + i)[0], np.float32) for i, e in enumerate(envs)])
-    first = obs.copy()
-    returns, discount = np.zeros(n_episodes), np.ones(n_episodes)
-    alive = np.ones(n_episodes, bool)
-    while alive.any():
-        actions = _host_actor(actor_np, obs, action_scale, action_offset)
-        for i in np.flatnonzero(alive):
-            o, r, terminated, truncated, _ = envs[i].step(actions[i])
-            returns[i] += discount[i] * r
-            discount[i] *= gamma
-            obs[i] = o
-            alive[i] = not (terminated or truncated)
-    for e in envs:
-        e.close()
-    return returns, first
+        sampler[0].update(idx, host_metrics["priority"])
+    return sampler

@@ -1,9 +1,10 @@
-"""The training loop: plumbing around the pure update of :mod:`dpgcore.rl.agent`.
+"""The training loop: one host loop for every learner (:mod:`dpgcore.rl.learner`), DDPG, TD3, D4PG and their switches.
 
 Acting happens on the host (a numpy copy of the actor, refreshed after every
-chunk of updates); learning happens in chunks of ``chunk`` updates fused in one
-``lax.scan``, with their batches sampled at once. One gradient update per env
-step after the warm-up, as in the TD3 paper.
+chunk of updates), in one environment or several in lockstep; learning happens in
+chunks of ``chunk`` updates fused in one ``lax.scan``, with their batches sampled
+at once by the learner. One gradient update per env step after the warm-up, as in
+the TD3 paper. The sweep over runs and seeds is :mod:`dpgcore.rl.sweep`.
 """
 
 from __future__ import annotations
@@ -19,15 +20,17 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from dpgcore import noise, settings
+from dpgcore import noise
 from dpgcore import _validate
 from dpgcore.rl import compile_cache
-from dpgcore.rl.agent import AgentConfig, AgentState, _agent_init, check_action_bounds, update_many
+from dpgcore.rl.agent import check_action_bounds
 from dpgcore.rl.envs import SOLVED_AT, make_env, sim_state, sim_state_dim
+from dpgcore.rl.learner import Learner
 from dpgcore.rl.networks import actor_apply_numpy, host_params
-from dpgcore.rl.replay import ReplayBuffer, replay_add, replay_init, replay_sample
+from dpgcore.rl.replay import ReplayBuffer, replay_add, replay_init
+from dpgcore.rl.values import value_estimates
 
-__all__ = ["TrainConfig", "TrainResult", "train", "train_many", "map_in_processes", "records_by_name", "evaluate", "EXPLORATION"]
+__all__ = ["TrainConfig", "TrainResult", "train", "evaluate", "EXPLORATION"]
 
 EXPLORATION = ("gaussian", "ou", "param")
 
@@ -83,7 +86,7 @@ class TrainConfig:
 
 class TrainResult(NamedTuple):
     record: dict  # JSON-ready: algo, env, seed, steps, eval_returns, wall_seconds, env_steps_per_second, ...
-    state: AgentState
+    state: object  # the learner's agent state (an AgentState for DDPG, TD3 and D4PG)
     buffer: ReplayBuffer
 
 
@@ -117,22 +120,32 @@ def _perturb_next(actor_params, key, scale):
 
 
 class _Exploration:
-    """Host-side exploration noise; reset at every episode start."""
+    """Host-side exploration noise for ``n_envs`` environments in lockstep; reset at every episode start.
 
-    def __init__(self, kind: str, sigma: float, action_dim: int, rng: np.random.Generator, key):
+    With one environment observations and actions are vectors (as the loop has always stepped them, so the
+    same seed gives the same numbers); with several they are ``(n_envs, ...)`` arrays, one row each.
+    """
+
+    def __init__(self, kind: str, sigma: float, action_dim: int, rng: np.random.Generator, key, n_envs: int = 1):
+        if kind == "param" and n_envs > 1:
+            raise ValueError(f"exploration 'param' perturbs one actor per episode, so it needs one environment; got {n_envs}: "
+                             "use 'gaussian' or 'ou', or n_actors=1")
         self.kind, self.sigma, self.rng, self.key = kind, sigma, rng, key
-        self.action_dim = action_dim
+        self.shape = (action_dim,) if n_envs == 1 else (n_envs, action_dim)
         if kind == "ou":
             # DDPG's process, rescaled so its stationary std is sigma
             self.ou = noise.OrnsteinUhlenbeck(theta=0.15, sigma=sigma * np.sqrt(2 * 0.15), dt=1e-2)
             self.a, self.b = self.ou.coefficients("exact")
         if kind == "param":
             self.param_state = noise.ParamNoiseState(np.float32(0.05))
-        self.x = np.zeros(action_dim, np.float32)
+        self.x = np.zeros(self.shape, np.float32)
         self.perturbed = None
 
-    def reset(self, actor_params):
-        self.x[:] = 0.0
+    def reset(self, actor_params, k: int = 0):
+        if len(self.shape) == 1:
+            self.x[:] = 0.0
+        else:
+            self.x[k] = 0.0
         if self.kind == "param":
             perturbed, self.key = _perturb_next(actor_params, self.key, self.param_state.scale)
             self.perturbed = host_params(perturbed)
@@ -141,9 +154,9 @@ class _Exploration:
         if self.kind == "param":
             return actor_apply_numpy(self.perturbed, obs, scale, offset)
         if self.kind == "gaussian":
-            self.x = self.sigma * self.rng.standard_normal(self.action_dim).astype(np.float32)
+            self.x = self.sigma * self.rng.standard_normal(self.shape).astype(np.float32)
         else:
-            self.x = (self.a * self.x + self.b * self.rng.standard_normal(self.action_dim)).astype(np.float32)
+            self.x = (self.a * self.x + self.b * self.rng.standard_normal(self.shape)).astype(np.float32)
         return actor_apply_numpy(actor_np, obs, scale, offset) + scale * self.x
 
     def adapt(self, actor_np, buffer: ReplayBuffer, scale, offset):
@@ -157,104 +170,150 @@ class _Exploration:
         self.param_state = noise.adapt_param_noise(self.param_state, distance, target=self.sigma)
 
 
-def train(env_id: str, agent_config: AgentConfig, config: TrainConfig = TrainConfig(), seed: int = 0, algo: str = "",
+def train(env_id: str, agent_config, config: TrainConfig = TrainConfig(), seed: int = 0, algo: str = "",
           obs_wrapper=None) -> TrainResult:
-    """Train one agent; returns the run's record, the final agent state and the replay buffer.
+    """Train one agent of any algorithm; returns the run's record, the final agent state and the replay buffer.
+
+    ``agent_config`` is a config with a ``learner(capacity)`` method (:func:`dpgcore.rl.ddpg_config`,
+    :func:`dpgcore.rl.td3_config`, :func:`dpgcore.rl.d4pg.d4pg_config`, ...): the
+    :class:`dpgcore.rl.learner.Learner` it builds says how to initialise, update and sample; this loop acts,
+    stores, evaluates and records, the same for every algorithm. ``config.total_steps`` counts env steps over
+    all of the learner's lockstep environments; one gradient update per env step after ``warmup_steps``, in
+    fused chunks of ``chunk`` updates.
 
     The record holds ``algo, env, seed, steps, eval_returns, eval_return_std,
-    wall_seconds, train_seconds, env_steps_per_second, n_updates`` and the configs;
+    wall_seconds, train_seconds, env_steps_per_second, n_updates, n_actors`` and the configs;
     the time to solve: ``solve_threshold``, ``steps_to_solve``, ``seconds_to_solve``
     (from the start of this call), ``process_seconds_to_solve`` (from the start of the
     process) and ``process_cpu_seconds_to_solve`` (CPU time of the process by then), each
     None when no evaluation reached the threshold; the compilation
     figures ``n_compilations``, ``n_cache_hits``, ``compile_seconds`` (see
-    :mod:`dpgcore.rl.compile_cache`); and, with ``config.value_states``, ``q_estimates``
-    and ``mc_returns``; ``obs`` names the observation ("state", or ``str(obs_wrapper)``).
+    :mod:`dpgcore.rl.compile_cache`); with ``config.value_states``, ``q_estimates``
+    and ``mc_returns``; the learner's recorded metrics (D4PG: ``clipped_mass``); and ``obs``, the
+    observation's name ("state", or ``str(obs_wrapper)``).
     ``obs_wrapper``, if given, maps each new environment to a wrapped one (the agent then sees its
     observations), for example :class:`dpgcore.rl.pixel_envs.ObservationSpec`.
 
     Raises:
-      ValueError: an unknown environment or a discrete action space.
+      ValueError: an unknown environment, a discrete action space, or a config without ``learner``.
       FloatingPointError: a loss became NaN or infinite (the message names the step and the loss).
     """
     start = time.perf_counter()
     process_age = _process_age()
     compiled = compile_cache.compile_stats()
-    env = make_env(env_id)
+    if not callable(getattr(agent_config, "learner", None)):
+        raise ValueError(f"agent_config must be an algorithm's config with a learner(capacity) method, such as rl.ddpg_config(); "
+                         f"got {type(agent_config).__name__}")
+    learner = agent_config.learner(config.buffer_size or config.total_steps)
+    K = learner.n_envs
+    envs = [make_env(env_id) for _ in range(K)]
     eval_envs = [make_env(env_id) for _ in range(config.eval_episodes)]
     if obs_wrapper is not None:  # env -> wrapped env, e.g. dpgcore.rl.pixel_envs.ObservationSpec: pixels or their encoding
         if config.value_states:
             raise ValueError("value_states needs the state observation; set it to 0 when training with obs_wrapper")
-        env, eval_envs = obs_wrapper(env), [obs_wrapper(e) for e in eval_envs]
+        envs, eval_envs = [obs_wrapper(e) for e in envs], [obs_wrapper(e) for e in eval_envs]
     value_envs = [make_env(env_id) for _ in range(config.value_states)]  # Monte Carlo rollouts: made once, not per evaluation
+    env = envs[0]
     obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
     low, high = env.action_space.low.astype(np.float32), env.action_space.high.astype(np.float32)
     check_action_bounds(low, high, action_dim)
     scale, offset = (high - low) / 2, (high + low) / 2  # float32, as the agent holds them
-    state, key, k_noise = _start(int(seed), obs_dim, action_dim, scale, offset, agent_config)
-    buffer = replay_init(config.buffer_size or config.total_steps, obs_dim, action_dim, sim_state_dim(env))
+    state, key, k_noise = _start(int(seed), obs_dim, action_dim, scale, offset, learner)
+    buffer = replay_init(learner.capacity, obs_dim, action_dim, sim_state_dim(env))
+    sampler = learner.sampler_init(learner.capacity)
     rng = np.random.default_rng(seed)
     # diagnostics (Monte Carlo value estimates) draw from a stream of their own: switching them on
     # or off leaves the training stream, and so the learning curve, unchanged
     diagnostics_rng = np.random.default_rng([seed, 1])
-    explore = _Exploration(config.exploration, config.exploration_sigma, action_dim, rng, k_noise)
+    explore = _Exploration(config.exploration, config.exploration_sigma, action_dim, rng, k_noise, K)
     actor_np = jax.device_get(state.actor)
     threshold = SOLVED_AT.get(env_id) if config.solve_threshold is None else float(config.solve_threshold)
 
-    record = {"algo": algo or ("td3" if agent_config.clipped_double_q else "ddpg"), "env": env_id, "seed": seed,
+    record = {"algo": algo or learner.name, "env": env_id, "seed": seed,
               "steps": [], "eval_returns": [], "eval_return_std": [],
               "solve_threshold": threshold, "steps_to_solve": None, "seconds_to_solve": None, "process_seconds_to_solve": None,
-              "process_cpu_seconds_to_solve": None,
+              "process_cpu_seconds_to_solve": None, "n_actors": K,
               "agent_config": asdict(agent_config), "train_config": asdict(config)}
     record["obs"] = "state" if obs_wrapper is None else str(obs_wrapper)
+    record.update({name: [] for name in learner.record_metrics})
+    chunk_means = {name: float("nan") for name in learner.record_metrics}  # of the last chunk brought to the host
     if config.value_states:
-        from dpgcore.rl.values import value_estimates
-
         record["q_estimates"], record["mc_returns"] = [], []
+    # bring a chunk's results to the host before the next is sampled when they change the sampling (priorities) or
+    # the exploration (parameter noise adapts to the newest actor); otherwise after, so XLA computes while the host acts
+    collect_first = bool(learner.host_metrics) or explore.kind == "param"
+
+    def collect(pending):
+        nonlocal sampler
+        actor, host = _collect(pending)
+        sampler = learner.write_back(sampler, pending.ticket, host)
+        chunk_means.update({name: float(np.mean(host[name])) for name in learner.record_metrics})
+        return actor
+
     eval_seconds, n_updates, pending, step = 0.0, 0, None, 0
-    obs, _ = env.reset(seed=seed)
+    next_update, next_eval = config.warmup_steps + config.chunk, config.eval_every
+    if K == 1:
+        obs, _ = env.reset(seed=seed)
+    else:
+        obs = np.stack([np.asarray(e.reset(seed=seed + 1000 * k)[0], np.float32) for k, e in enumerate(envs)])
     explore.reset(state.actor)
     bar = tqdm(total=config.total_steps, disable=not config.progress, desc=f"{record['algo']} {env_id} seed {seed}", leave=False)
-    for step in range(1, config.total_steps + 1):
-        if step <= config.warmup_steps:
-            action = rng.uniform(low, high).astype(np.float32)
+    while step < config.total_steps:
+        if step < config.warmup_steps:
+            action = rng.uniform(low, high, size=None if K == 1 else (K, action_dim)).astype(np.float32)
         else:
             action = np.clip(explore.act(actor_np, np.asarray(obs, np.float32), scale, offset), low, high)
-        here = sim_state(env)
-        next_obs, reward, terminated, truncated, _ = env.step(action)
-        buffer = replay_add(buffer, obs, action, reward, next_obs, terminated, truncated, here)
-        obs = next_obs
-        if terminated or truncated:
-            obs, _ = env.reset()
-            explore.reset(state.actor)
+        if K == 1:
+            here = sim_state(env)
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            buffer = replay_add(buffer, obs, action, reward, next_obs, terminated, truncated, here)
+            obs = next_obs
+            if terminated or truncated:
+                obs, _ = env.reset()
+                explore.reset(state.actor)
+        else:
+            for k, e in enumerate(envs):
+                here = sim_state(e)
+                next_obs, reward, terminated, truncated, _ = e.step(action[k])
+                buffer = replay_add(buffer, obs[k], action[k], reward, next_obs, terminated, truncated, here)
+                obs[k] = next_obs
+                if terminated or truncated:
+                    obs[k] = e.reset()[0]
+                    explore.reset(state.actor, k)
+        step += K
 
-        if step > config.warmup_steps and (step - config.warmup_steps) % config.chunk == 0:
+        if step >= next_update:
             # Dispatch this chunk, then collect the previous one: XLA computes on one core while the next `chunk`
             # env steps run here, acting with parameters one chunk old, and finds the next chunk queued when it
             # finishes one. Parameter noise adapts to the newest actor first (it also draws from `rng`).
-            if pending is not None and explore.kind == "param":
-                actor_np, pending = _collect(pending), None
+            next_update += config.chunk
+            if pending is not None and collect_first:
+                actor_np, pending = collect(pending), None
                 explore.adapt(actor_np, buffer, scale, offset)
-            batches = replay_sample(buffer, rng, (config.chunk, agent_config.batch_size))
+            sampler, batches, ticket = learner.sample(sampler, buffer, rng, config.chunk, step, config.total_steps)
             # numpy batches go to the device inside the call: no eager conversion to compile or dispatch
-            state, metrics, key, finite = _learn_chunk(state, batches, key, agent_config)
+            state, metrics, key, finite = _learn_chunk(state, batches, key, learner)
             if pending is not None:
-                actor_np = _collect(pending)
-            pending = (state, metrics, finite, step)
+                actor_np = collect(pending)
+            pending = _Pending(state, metrics, finite, step, ticket, learner.host_metrics)
             n_updates += config.chunk
             bar.update(config.chunk)
 
-        if step % config.eval_every == 0 or step == config.total_steps:
+        if step >= next_eval or step >= config.total_steps:
+            while next_eval <= step:
+                next_eval += config.eval_every
             if pending is not None:
-                actor_np, pending = _collect(pending), None
+                actor_np, pending = collect(pending), None
             t0 = time.perf_counter()
             returns = evaluate(env_id, actor_np, scale, offset, config.eval_episodes, seed=10_000 * (seed + 1) + step, envs=eval_envs)
             record["steps"].append(step)
             record["eval_returns"].append(float(returns.mean()))
             record["eval_return_std"].append(float(returns.std()))
+            for name in learner.record_metrics:
+                record[name].append(chunk_means[name])
             if config.value_states:
                 q_hat, mc = value_estimates(env_id, state, buffer, config.value_states, agent_config.gamma, diagnostics_rng,
-                                            horizon=config.value_horizon, envs=value_envs)
+                                            horizon=config.value_horizon, envs=value_envs, policy_value=learner.policy_value)
                 record["q_estimates"].append(float(np.mean(q_hat)))
                 record["mc_returns"].append(float(np.mean(mc)))
             now = time.perf_counter()
@@ -277,25 +336,35 @@ def train(env_id: str, agent_config: AgentConfig, config: TrainConfig = TrainCon
     record["n_updates"] = n_updates
     done = compile_cache.compile_stats()
     record.update({name: done[name] - compiled[name] for name in done})
-    env.close()
-    for e in eval_envs + value_envs:
+    for e in envs + eval_envs + value_envs:
         e.close()
     return TrainResult(record, state, buffer)
 
 
+class _Pending(NamedTuple):
+    """A dispatched chunk of updates, not yet brought to the host."""
+
+    state: object
+    metrics: dict
+    finite: jax.Array
+    step: int
+    ticket: object  # what the learner's sample returned for write_back (the sampled slots), or None
+    host_metrics: tuple
+
+
 @functools.partial(jax.jit, static_argnums=(1, 2, 5))
-def _start(seed, obs_dim: int, action_dim: int, action_scale, action_offset, config: AgentConfig):
+def _start(seed, obs_dim: int, action_dim: int, action_scale, action_offset, learner: Learner):
     """The run's key, the agent and the exploration key, in one compiled call."""
     key = jax.random.key(seed)
     key, k_init, k_noise = jax.random.split(key, 3)
-    return _agent_init(k_init, obs_dim, action_dim, action_scale, action_offset, config), key, k_noise
+    return learner.init(k_init, obs_dim, action_dim, action_scale, action_offset), key, k_noise
 
 
 @functools.partial(jax.jit, static_argnums=3)
-def _learn_chunk(state: AgentState, batches, key, config: AgentConfig):
+def _learn_chunk(state, batches, key, learner: Learner):
     """Split the run's key and make ``len(batches.reward)`` updates; also says whether both losses stayed finite."""
     key, k = jax.random.split(key)
-    state, metrics = update_many(state, batches, k, config)
+    state, metrics = learner.update_many(state, batches, k)
     finite = jnp.stack([jnp.all(jnp.isfinite(metrics["critic_loss"])), jnp.all(jnp.isfinite(metrics["actor_loss"]))])
     return state, metrics, key, finite
 
@@ -312,13 +381,13 @@ def _process_age() -> float | None:
         return None
 
 
-def _collect(pending) -> list:
-    """Wait for a dispatched chunk of updates; check its losses; return the actor for the host (one transfer)."""
-    state, metrics, finite, step = pending
-    actor, finite = jax.device_get((state.actor, finite))
+def _collect(pending: _Pending):
+    """Wait for a dispatched chunk of updates; check its losses; return the actor and the learner's host metrics
+    (one transfer)."""
+    actor, finite, host = jax.device_get((pending.state.actor, pending.finite, {m: pending.metrics[m] for m in pending.host_metrics}))
     if not finite.all():
-        _check_finite(jax.device_get(metrics), step)
-    return actor
+        _check_finite(jax.device_get(pending.metrics), pending.step)
+    return actor, host
 
 
 def _check_finite(metrics: dict, step: int) -> None:
@@ -329,73 +398,3 @@ def _check_finite(metrics: dict, step: int) -> None:
                 f"{name.replace('_', ' ')} became {values[~np.isfinite(values)][0]} at env step {step}; "
                 "lower the learning rate, or check the rewards and observations for NaN"
             )
-
-
-def _train_job(indexed_job):
-    index, (env_id, agent_config, config, seed, name) = indexed_job
-    return index, name, train(env_id, agent_config, config, seed=seed, algo=name).record
-
-
-def map_in_processes(fn, jobs: list, workers: int | None = None) -> list:
-    """``[fn(job) for job in jobs]``, ``workers`` at a time in fresh (spawned) processes, in the order of ``jobs``.
-
-    ``fn`` must be a module-level function (it is pickled); ``workers <= 1`` runs here, one job after another;
-    None takes :func:`dpgcore.settings.workers` (``DPGCORE_WORKERS``, or one per CPU).
-    """
-    workers = settings.workers() if workers is None else workers
-    if workers <= 1:
-        return [fn(job) for job in jobs]
-    import multiprocessing as mp
-
-    with mp.get_context("spawn").Pool(workers) as pool:
-        return pool.map(fn, jobs, chunksize=1)
-
-
-def records_by_name(results, names) -> dict:
-    """``(name, record)`` pairs grouped as name -> list of records, names in the given order."""
-    runs = {name: [] for name in names}
-    for name, record in results:
-        runs[name].append(record)
-    return runs
-
-
-def train_many(env_id: str, agents: dict, config: TrainConfig, seeds, workers: int | None = None, progress: bool = True) -> dict:
-    """Train every agent of ``agents`` on every seed, ``workers`` runs at a time.
-
-    ``agents`` maps a name to an :class:`AgentConfig`, or to an ``(AgentConfig, TrainConfig)``
-    pair that replaces ``config`` for that entry (to compare exploration schemes, say).
-
-    Runs go to fresh processes, ``workers`` of them (None: :func:`dpgcore.settings.workers`, one
-    per CPU unless ``DPGCORE_WORKERS`` says otherwise), so two seeds train at once on a 2-core
-    laptop; ``workers=1`` trains here, one run after another, with the same numbers. With
-    ``progress``, prints a line as each run finishes (its final mean return and seconds), which
-    JupyterLab and nbmake's logs show alike.
-    Returns name -> list of records, in the order of ``seeds``.
-    """
-    import multiprocessing as mp
-    from dataclasses import replace as _replace
-
-    config = _replace(config, progress=False)
-    jobs = []
-    for name, agent in agents.items():
-        agent, run_config = agent if isinstance(agent, tuple) else (agent, config)
-        jobs += [(env_id, agent, _replace(run_config, progress=False), int(seed), name) for seed in seeds]
-    results = [None] * len(jobs)
-    started = time.perf_counter()
-    workers = settings.workers() if workers is None else workers
-
-    def report(done: int, item):
-        index, name, record = item
-        results[index] = (name, record)
-        if progress:
-            print(f"[{done}/{len(jobs)}] {name}, seed {record['seed']}: final mean return {record['eval_returns'][-1]:.1f} "
-                  f"({record['wall_seconds']:.1f} s; {time.perf_counter() - started:.0f} s since the start)", flush=True)
-
-    if workers <= 1:
-        for done, job in enumerate(enumerate(jobs), 1):
-            report(done, _train_job(job))
-    else:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for done, item in enumerate(pool.imap_unordered(_train_job, enumerate(jobs), chunksize=1), 1):
-                report(done, item)
-    return records_by_name(results, agents)

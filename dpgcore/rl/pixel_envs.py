@@ -7,8 +7,9 @@ or the mean of a frozen VAE encoder, and the measurements are the joint
 velocities ``qvel`` (one frame shows positions, never velocities).
 
 ``PixelObservation`` is the Gymnasium wrapper; ``ObservationSpec`` is the
-picklable recipe that :func:`dpgcore.rl.loop.train` applies to its
-environments (``obs_wrapper=``), so runs can go to worker processes.
+picklable recipe that :func:`dpgcore.rl.train` applies to its
+environments (``obs_wrapper=``, or a :class:`dpgcore.rl.sweep.Run`'s ``obs``), so runs
+can go to worker processes.
 
 References:
   Kendall et al. (2018), Learning to Drive in a Day. arXiv:1807.00412.
@@ -24,8 +25,7 @@ import numpy as np
 from dpgcore import pixels
 from dpgcore.rl.envs import make_env, set_sim_state
 
-__all__ = ["OBSERVATIONS", "PixelObservation", "ObservationSpec", "FrameData", "collect_frames", "make_observation_spec",
-           "train_observations"]
+__all__ = ["OBSERVATIONS", "PixelObservation", "ObservationSpec", "FrameData", "collect_frames", "make_observation_spec"]
 
 OBSERVATIONS = ("state", "pixels", "vae")
 
@@ -132,22 +132,3 @@ def make_observation_spec(obs: str, seed: int = 0, n_frames: int = 4000, latent_
         return ObservationSpec("pixels")
     data = collect_frames(n_frames, seed, env_id)
     return ObservationSpec("vae", pixels.train_vae(data.frames, latent_dim, vae_steps, seed).params)
-
-
-def _train_job(job):
-    from dpgcore.rl.loop import train
-
-    env_id, agent_config, config, seed, name, spec = job
-    return name, train(env_id, agent_config, config, seed=seed, algo=name, obs_wrapper=spec).record
-
-
-def train_observations(env_id: str, agent_config, config, seeds, specs: dict, workers: int | None = None) -> dict:
-    """Train the same agent on every observation of ``specs`` (name -> :class:`ObservationSpec` or None for the
-    state) and every seed, ``workers`` runs at a time in fresh processes. Returns name -> list of records."""
-    from dataclasses import replace
-
-    from dpgcore.rl.loop import map_in_processes, records_by_name
-
-    config = replace(config, progress=False)
-    jobs = [(env_id, agent_config, config, int(seed), name, spec) for name, spec in specs.items() for seed in seeds]
-    return records_by_name(map_in_processes(_train_job, jobs, workers), specs)

@@ -47,11 +47,19 @@ def _per_seed(ax, runs: dict, values_of, legend: str | None, mean_label: str):
     handles = []
     n_seeds = 0
     for name, records in runs.items():
-        steps, _, _, _ = curve_band(records)  # checks the steps agree
-        values = np.array([values_of(r) for r in records], dtype=np.float64)
-        line = ax.plot(steps, values.mean(0), lw=2.5, label=f"{name}: {mean_label} of {len(records)} seeds")[0]
-        for i, v in enumerate(values):
-            ax.plot(steps, v, lw=1, alpha=0.7, color=line.get_color(), ls=SEED_STYLES[i % len(SEED_STYLES)])
+        if not records:
+            raise ValueError(f"{name!r} has no records; did its runs train?")
+        steps = [np.asarray(r["steps"]) for r in records]
+        values = [np.asarray(values_of(r), dtype=np.float64) for r in records]
+        # runs that stop at a threshold end at different steps: the mean is drawn while every seed still runs
+        n = min(len(s) for s in steps)
+        while n and not all(np.array_equal(s[:n], steps[0][:n]) for s in steps):
+            n -= 1
+        ragged = any(len(s) != n for s in steps)
+        label = f"{name}: {mean_label} of {len(records)} seeds" + (" (while all run)" if ragged else "")
+        line = ax.plot(steps[0][:n], np.mean([v[:n] for v in values], axis=0) if n else [], lw=2.5, label=label)[0]
+        for i, (s, v) in enumerate(zip(steps, values)):
+            ax.plot(s, v, lw=1, alpha=0.7, color=line.get_color(), ls=SEED_STYLES[i % len(SEED_STYLES)])
         handles.append(line)
         n_seeds = max(n_seeds, len(records))
     ax.set_xlabel("environment steps")
@@ -62,6 +70,9 @@ def _per_seed(ax, runs: dict, values_of, legend: str | None, mean_label: str):
 def plot_learning_curves(ax, runs: dict, key: str = "eval_returns", ylabel: str = "mean return over 10 episodes",
                          legend: str | None = "right"):
     """Per variant of ``runs`` (name -> records): a thick mean line and a thin line per seed (its own line style).
+
+    Seeds that stopped early (``stop_at_threshold``) are drawn to their last evaluation; the mean then covers
+    the evaluations every seed made, and its label says so.
 
     Args:
       legend: ``"right"`` (outside the axes, to the right), ``"below"`` (outside, underneath) or None.
