@@ -3,11 +3,36 @@
 Each check calls the student's function on the notebook's problem and on fresh
 random inputs, prints one line when it is right, and raises ``AssertionError``
 naming the exercise, the quantity, the worst element and the likeliest cause
-when it is not. The helpers ``call``, ``compare`` and ``passed`` are what
-every check is built from.
+when it is not. Every check is built the same way (:mod:`dpgcore.checks._base`):
+it computes its reference, runs the student's function through
+``call_on_copies`` (errors translated, inputs guarded against in-place
+changes), names the mistake with ``diagnose`` from one table per exercise of
+typical wrong answers (each computed from the inputs, compared at the check's
+tolerance; one fallback text when none matches), and compares.
+
+Where each notebook's checks live:
+
+=========================================  ============================================
+notebook                                   check module (``dpgcore.checks.``)
+=========================================  ============================================
+00-autodiff-and-gradient-checks            ``autodiff``
+01-dpg-theorem                             ``dpg``
+02-stochastic-to-deterministic             ``dpg``
+03-off-policy-dpg                          ``dpg``
+04-lqr                                     ``linear_quadratic``
+05-exploration-noise                       ``exploration``
+06-ddpg-inverted-pendulum                  ``deep`` (6.1-6.3), ``updates`` (6.4)
+07-td3-double-pendulum                     ``deep`` (7.1-7.4), ``updates`` (7.5)
+08-overestimation                          ``bias``
+09-search-and-mimic                        ``search_constraints``
+10-action-constraints                      ``search_constraints``
+11-distributional-critic                   ``distributional_checks``
+12-d4pg                                    ``distributional_checks``
+13-learning-from-pixels                    ``pixels_checks``
+=========================================  ============================================
 """
 
-from dpgcore.checks._base import call, compare, fail, passed
+from dpgcore.checks._base import call, call_on_copies, compare, diagnose, fail, passed
 from dpgcore.checks.autodiff import central_difference, quadratic_form_gradient, softmax_transition_jacobian
 from dpgcore.checks.bias import bias_fixed_point, clipped_double_bias, clipped_double_estimate, expected_max_of_two
 from dpgcore.checks.bias import first_order_overestimate
@@ -41,7 +66,9 @@ from dpgcore.checks.pixels_checks import elbo, encode_observation, gaussian_kl, 
 
 __all__ = [
     "call",
+    "call_on_copies",
     "compare",
+    "diagnose",
     "fail",
     "passed",
     "central_difference",
@@ -83,4 +110,13 @@ __all__ = [
     "mimic_loss",
     "project_reacher",
     "reacher_lmo",
+    "categorical_projection",
+    "cramer_distance",
+    "closed_support",
+    "nstep_target",
+    "priority_weights",
+    "gaussian_kl",
+    "reparameterized_sample",
+    "elbo",
+    "encode_observation",
 ]

@@ -60,6 +60,12 @@ def _translate(err: Exception) -> str | None:
     if isinstance(err, ValueError) and "broadcast" in text:
         return (f"numpy raised ValueError ({text}). Two arrays of incompatible shapes met element-wise: a vector "
                 "that should weight the rows of a matrix needs an extra axis, v[:, None].")
+    if isinstance(err, ValueError) and ("empty sequence" in text or "zero-size array" in text):
+        return (f"your function raised ValueError ({text}): it took the minimum or maximum of an empty collection, so "
+                "for this input none of your candidates survived the test you filtered them with; a candidate is "
+                "missing or the test rejects a valid one.")
+    if isinstance(err, ZeroDivisionError):
+        return f"your function divided by zero ({text}): a normaliser or a step came out as 0 for this input."
     if name == "LinAlgError":
         return (f"numpy raised LinAlgError ({text}). The matrix you solved with is singular: check that it is the "
                 "one the derivation gives (is a discount or an identity missing?).")
@@ -80,12 +86,13 @@ def _student_line(err: Exception) -> str:
     return f" (in your code: `{frames[-1].line.strip()}`)"
 
 
-def call(label: str, fn: Callable, *args, **kwargs):
+def call(label: str, fn: Callable, *args, explain: Callable[[Exception], str | None] | None = None, **kwargs):
     """Call the student's function; turn its exceptions into one-line check failures.
 
     ``NotImplementedError`` becomes "Exercise N.k is not done yet"; the usual
-    numpy errors are translated into what to fix; any other exception is
-    reported with its type, its message and the student's line.
+    numpy errors are translated into what to fix (``explain``, the exercise's own
+    reading of an error, first); any other exception is reported with its type,
+    its message and the student's line.
     """
     if not callable(fn):
         fail(label, f"expects a function, got {type(fn).__name__}; pass the function itself, not its result")
@@ -97,7 +104,7 @@ def call(label: str, fn: Callable, *args, **kwargs):
     except AssertionError:
         raise
     except Exception as err:  # the student's code crashed: say how, and what usually causes it
-        fix = _translate(err)
+        fix = (explain(err) if explain is not None else None) or _translate(err)
         where = _student_line(err)
         if fix is None:
             fix = f"your function raised {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
@@ -113,7 +120,8 @@ def _leaves(tree) -> list:
     return [tree]
 
 
-def call_on_copies(label: str, fn: Callable, *args, names: Iterable[str] | None = None):
+def call_on_copies(label: str, fn: Callable, *args, names: Iterable[str] | None = None,
+                   explain: Callable[[Exception], str | None] | None = None):
     """:func:`call` on deep copies of ``args``; fail if the function changed one of them in place.
 
     The check computes its reference from the originals (before this call), so
@@ -121,11 +129,12 @@ def call_on_copies(label: str, fn: Callable, *args, names: Iterable[str] | None 
     """
     names = list(names) if names is not None else [f"argument {i + 1}" for i in range(len(args))]
     copies = tuple(copy.deepcopy(a) if not callable(a) else a for a in args)
-    out = call(label, fn, *copies)
+    out = call(label, fn, *copies, explain=explain)
     for name, before, after in zip(names, args, copies):
         lb, la = _leaves(before), _leaves(after)
         changed = len(lb) != len(la) or any(
-            isinstance(b, np.ndarray) and not np.array_equal(b, np.asarray(a), equal_nan=True) for b, a in zip(lb, la))
+            isinstance(b, np.ndarray) and not (np.shape(a) == b.shape and np.array_equal(b, np.asarray(a), equal_nan=True))
+            for b, a in zip(lb, la))
         if changed:
             fail(label, f": your function changed its input `{name}` in place (an `x += ...`, `x *= ...` or "
                         "`x[...] = ...` on an argument). Work on a copy (x = x.copy()) or build a new array: the "
@@ -133,36 +142,64 @@ def call_on_copies(label: str, fn: Callable, *args, names: Iterable[str] | None 
     return out
 
 
-def matches(yours, candidate, rtol: float = 1e-7) -> bool:
-    """True when ``yours`` has ``candidate``'s shape and agrees with it to ``rtol`` (relative to its largest entry)."""
+def _arrays(value):
+    """``value``'s leaves as float64 arrays (a pytree: dicts, lists, tuples, NamedTuples), or None if one is not numeric."""
     try:
-        y = np.asarray(yours, dtype=np.float64)
-        c = np.asarray(candidate, dtype=np.float64)
+        return [np.asarray(leaf, dtype=np.float64) for leaf in _leaves(value)]
     except (TypeError, ValueError):
-        return False
-    if y.shape != c.shape or not np.all(np.isfinite(y)) or not np.all(np.isfinite(c)):
-        return False
-    scale = max(float(np.max(np.abs(c), initial=0.0)), 1e-300)
-    return bool(np.all(np.abs(y - c) <= rtol * scale))
+        return None
 
 
-def diagnose(yours, mistakes, default: str = SEE_HINTS, rtol: float = 1e-7) -> str:
-    """The message of the first typical wrong answer ``yours`` equals, else ``default``.
+def matches(yours, candidate, rtol: float = 1e-7) -> bool:
+    """True when ``yours`` has ``candidate``'s structure and shapes and agrees with it to ``rtol``, leaf by leaf.
+
+    Each leaf is compared relative to its largest entry (so a value near zero in a large array does not fail).
+    """
+    ys, cs = _arrays(yours), _arrays(candidate)
+    if ys is None or cs is None or len(ys) != len(cs):
+        return False
+    for y, c in zip(ys, cs):
+        if y.shape != c.shape or not np.all(np.isfinite(y)) or not np.all(np.isfinite(c)):
+            return False
+        scale = max(float(np.max(np.abs(c), initial=0.0)), 1e-300)
+        if not np.all(np.abs(y - c) <= rtol * scale):
+            return False
+    return True
+
+
+def diagnose(yours, expected, mistakes, rtol: float = 1e-7, pointer: str = "") -> str:
+    """The one way every check names a mistake: the typical wrong answers ``yours`` equals, else the fallback.
 
     Args:
-      yours: the student's value.
-      mistakes: ``(candidate value, message)`` pairs, or ``(callable, message)``
-        with a callable computing the candidate lazily (it may raise: skipped).
+      yours: the student's value (an array, a number or a pytree of them).
+      expected: the reference on the same inputs. When ``yours`` matches it, no candidate is formed; a candidate that equals the reference on these inputs (the mistake makes no difference
+        here) is never named.
+      mistakes: the exercise's table, ``(candidate, message)`` pairs: ``candidate`` is what that mistake
+        returns on these inputs, or a callable computing it lazily (one that raises does not apply here).
+      rtol: the check's tolerance (a candidate is matched as the reference would be).
+      pointer: where in the hints to start, added to the one fallback text :data:`SEE_HINTS`.
+
+    Returns:
+      the matching mistake's message; when several candidates give the same answer here, all of them
+      (the student's answer cannot tell them apart); else the fallback.
     """
+    fallback = f"{SEE_HINTS} {pointer}".strip()
+    if matches(yours, expected, rtol):
+        return fallback
+    named = []
     for candidate, message in mistakes:
         if callable(candidate):
             try:
                 candidate = candidate()
             except Exception:  # a candidate that cannot be formed for this input does not apply
                 continue
-        if matches(yours, candidate, rtol):
-            return message
-    return default
+        if matches(yours, candidate, rtol) and not matches(candidate, expected, rtol) and message not in named:
+            named.append(message)
+    if len(named) == 1:
+        return named[0]
+    if named:
+        return "Your answer fits more than one typical mistake here: " + " Or: ".join(named)
+    return fallback
 
 
 def _index_text(index: tuple, describe: Callable | None) -> str:

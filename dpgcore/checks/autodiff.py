@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore.checks._base import SEE_HINTS, call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
 
 __all__ = ["central_difference", "quadratic_form_gradient", "softmax_transition_jacobian"]
 
@@ -47,16 +47,22 @@ def central_difference(student_fn, seed: int = 0) -> None:
             exact = np.asarray(jax.grad(f)(jnp.asarray(x)))
             fixed_steps = [_differences(f, x, fixed)[2] for fixed in (1e-5, 1e-6, 1e-4)]
             yours = call_on_copies("0.1", student_fn, f, x, h, names=["f", "x", "h"])
-            hint = diagnose(yours, [
+            hint = diagnose(yours, expected, [
                 (forward, "This is the forward difference, one-sided: its error is O(h). Step both ways (Hint 1)."),
                 (backward, "This is the backward difference, one-sided: its error is O(h). Step both ways (Hint 1)."),
                 (expected / 2, "Yours is half the central difference: count how far apart the two points are."),
+                (expected * h, "You did not divide by the step: a difference quotient divides by the distance between "
+                               "the two points."),
+                (2 * h * expected, "You did not divide at all: a difference quotient divides by the distance between "
+                                   "the two points."),
                 (2 * expected, "Yours is twice the central difference: count how far apart the two points are."),
                 *[(c, "You did not use the step h passed in (a fixed step of your own, or the exact derivative): "
                       "the check passes different h.") for c in fixed_steps + [exact]],
-            ], default="Perturb one coordinate at a time and use the h passed in. " + SEE_HINTS)
-            if np.size(yours) == x.size and np.shape(yours) != shape:
-                hint = "Return an array shaped like x (reshape your result to x.shape)."
+                (expected.reshape(-1), "Return an array shaped like x (reshape your result to x.shape)."),
+                (expected.T, "Return an array shaped like x, not its transpose."),
+                (lambda: -expected, "The sign is flipped: subtract the value below x from the value above it."),
+                (lambda: _differences(f, x, h / 2)[2], "You stepped h / 2 each way: step h each way and divide by 2h."),
+            ], 1e-8, pointer="Perturb one coordinate at a time and use the h passed in.")
             # central differences reproduced with the same h: only rounding, ~1e-12 at h = 1e-3
             worst = max(worst, compare(label, f"central difference of {name}, x of shape {shape}, h = {h:g}", yours,
                                        expected, 1e-8, hint))
@@ -72,7 +78,7 @@ def quadratic_form_gradient(student_fn, seed: int = 0) -> None:
         A, b, x = rng.normal(size=(n, n)), rng.normal(size=n), rng.normal(size=n)
         expected = np.asarray(jax.grad(lambda v: v @ A @ v + b @ v)(jnp.asarray(x)))
         yours = call_on_copies(label, student_fn, A, b, x, names=["A", "b", "x"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (2 * A @ x + b, "You treated A as symmetric: here it is not, and the two places where x appears "
                             "in the quadratic term contribute different vectors."),
             (2 * A.T @ x + b, "You treated A as symmetric: here it is not, and the two places where x appears "
@@ -81,7 +87,12 @@ def quadratic_form_gradient(student_fn, seed: int = 0) -> None:
             (A.T @ x + b, "You differentiated only one of the two places where x appears in x^T A x."),
             (expected - b, "You dropped the gradient of the linear term b^T x."),
             (-expected, "The sign is flipped."),
-        ], default="Write the quadratic term as a double sum and differentiate in x_k (Hint 1). " + SEE_HINTS)
+            ((A + A.T) @ x - b, "The linear term's gradient is +b: you subtracted it."),
+            (2 * (A + A.T) @ x + b, "You counted the quadratic term twice: the two places where x appears give A x and "
+                                    "A^T x, once each."),
+            (A @ x + A.T @ x + 2 * b, "The gradient of b^T x is b, once."),
+            (lambda: (A + A.T) @ x + b * x, "The gradient of b^T x is b itself, it does not depend on x."),
+        ], 1e-9, pointer="Write the quadratic term as a double sum and differentiate in x_k (Hint 1). ")
         # closed form against autodiff: only float64 rounding, ~1e-15
         worst = max(worst, compare(label, f"gradient of x^T A x + b^T x, n = {n}", yours, expected, 1e-9, hint,
                                    describe=lambda i: f"component {i[0]}"))
@@ -106,14 +117,21 @@ def softmax_transition_jacobian(student_fn, seed: int = 0) -> None:
         p = _softmax(W @ a + c)
         dp_dz = np.diag(p) - np.outer(p, p)
         yours = call_on_copies(label, student_fn, W, c, a, names=["W", "c", "a"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (np.diag(p) @ W, "You kept only the j = k case: every probability also depends on every other logit, "
                              "through the normaliser (the j != k case of Hint 1)."),
             (-expected, "The sign is flipped: raising logit j raises p_j."),
             (dp_dz, "Yours is n x n: that is the derivative in the logits z; the chain rule still needs dz/da."),
             (expected.T, "Yours is the transpose: rows are next states, columns are action components."),
             (-np.outer(p, p) @ W, "You kept only the j != k case: the j = k case has an extra term."),
-        ], default="Derive dp_j/dz_k in two cases and chain with dz/da (Hints 1 and 2). " + SEE_HINTS)
+            (lambda: (np.diag(_softmax(W @ a)) - np.outer(_softmax(W @ a), _softmax(W @ a))) @ W,
+             "You left out c: the probabilities are the softmax of W a + c, so the Jacobian is taken there."),
+            ((np.diag(p) + np.outer(p, p)) @ W, "The j != k case enters with a minus: raising logit k lowers every other "
+                                                "p_j through the normaliser."),
+            ((np.eye(n) - np.outer(p, np.ones(n))) @ W, "You differentiated log p instead of p: multiply by p_j (the "
+                                                        "softmax's derivative is p_j (delta_jk - p_k))."),
+            (lambda: (np.diag(p) - np.outer(p, p)) @ W * 2, "Off by a factor 2: p_j (delta_jk - p_k) has no 2."),
+        ], 1e-9, pointer="Derive dp_j/dz_k in two cases and chain with dz/da (Hints 1 and 2). ")
         if np.shape(yours) == (n, m) and np.all(np.isfinite(yours)) and not np.allclose(np.sum(yours, axis=0), 0.0, atol=1e-9):
             hint += " Test in your head: the columns must sum to 0, since p sums to 1 for every a."
         if offset:

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore.checks._base import call_on_copies, compare, fail, matches, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, matches, passed
 from dpgcore.rl import agent as agent_lib
 from dpgcore.rl import networks
 from dpgcore.rl.replay import Batch
@@ -23,7 +23,6 @@ __all__ = ["td_target", "actor_loss", "polyak_update", "clipped_double_q_target"
 FLOAT32 = 1e-4
 # float64 arithmetic on both sides, the same few operations: ~1e-16; 1e-12 for a different order
 FLOAT64 = 1e-12
-HINT = "Open Hint 1 above the exercise."
 
 
 def _flags(rng, n):
@@ -46,18 +45,26 @@ def td_target(student_fn, seed: int = 31) -> None:
         yours = call_on_copies(label, student_fn, reward, terminated, truncated, q_next, gamma,
                                names=["reward", "terminated", "truncated", "q_next", "gamma"])
         done = np.maximum(terminated, truncated)
-        hint = HINT
-        if matches(yours, reward + gamma * (1 - done) * q_next):
-            hint = ("You stopped bootstrapping at truncations too. A time limit is not part of the task: the state after it "
-                    "still has a future, so only one of the two flags may stop the bootstrap.")
-        elif matches(yours, reward + gamma * (1 - truncated) * q_next):
-            hint = "You swapped the flags: a termination has no future, a truncation (time limit) does."
-        elif matches(yours, reward + gamma * q_next):
-            hint = "You bootstrap through terminations: a terminal state has no future value."
-        elif matches(yours, reward - gamma * (1 - terminated) * q_next):
-            hint = "The bootstrap enters with a plus sign: the target is reward plus the discounted future."
-        elif gamma != 0.99 and matches(yours, reward + 0.99 * (1 - terminated) * q_next):
-            hint = "You typed in gamma = 0.99: use the argument gamma (this call passes another value)."
+        hint = diagnose(yours, expected, [
+            (reward + gamma * (1 - done) * q_next, "You stopped bootstrapping at truncations too. A time limit is not "
+             "part of the task: the state after it still has a future, so only one of the two flags may stop the bootstrap."),
+            (reward + gamma * (1 - truncated) * q_next, "You swapped the flags: a termination has no future, a truncation "
+                                                        "(time limit) does."),
+            (reward + gamma * q_next, "You bootstrap through terminations: a terminal state has no future value."),
+            (reward + gamma * terminated * q_next, "Your mask is inverted: it keeps the future only at terminations; a "
+                                                   "terminal state is the one without a future."),
+            (reward - gamma * (1 - terminated) * q_next, "The bootstrap enters with a plus sign: the target is reward plus "
+                                                         "the discounted future."),
+            (reward + (1 - terminated) * q_next, "The discount is missing: the next state's value counts gamma times."),
+            (gamma * (1 - terminated) * q_next, "The reward is missing: the target is this step's reward plus the "
+                                                "discounted future."),
+            (gamma * (reward + (1 - terminated) * q_next), "You discounted the reward too: only the future is discounted, "
+                                                           "the reward of this step counts in full."),
+            (reward + gamma * (1 - terminated) * (1 - truncated) * q_next, "You stopped bootstrapping at truncations too. A "
+             "time limit is not part of the task: the state after it still has a future."),
+            (reward + 0.99 * (1 - terminated) * q_next, "You typed in gamma = 0.99: use the argument gamma (this call passes "
+                                                        "another value)."),
+        ], FLOAT64)
         worst = max(worst, compare(label, f"TD target (gamma = {gamma:.3f})", yours, expected, FLOAT64, hint,
                                    describe=lambda i: f"transition {i[0]} (terminated={terminated[i[0]]:.0f}, truncated={truncated[i[0]]:.0f})"))
     passed(label, worst)
@@ -90,17 +97,26 @@ def actor_loss(student_fn, seed: int = 32) -> None:
         q_unscaled = np.asarray(networks.critic_apply(state.critic, obs, networks.actor_apply(state.actor, obs, 1.0, 0.0))[0])
 
         value = call_on_copies(label, student_fn, *args, names=("actor", "critic", "obs", "action_scale", "action_offset"))
-        hint = HINT
-        if matches(value, -expected, 1e-5):
-            hint = "The sign is flipped: the actor maximises Q, and the optimiser minimises the loss."
-        elif matches(value, -q_all[0].sum(), 1e-5):
-            hint = "You summed over the batch: average instead, so the step size does not depend on the batch size."
-        elif n_critics == 2 and matches(value, -q_all.mean(), 1e-5):
-            hint = ("You averaged over both critics: critic_apply returns one row per critic, and the DPG follows the first "
-                    "critic's slope only (TD3 does the same).")
-        elif matches(value, -q_unscaled.mean(), 1e-5):
-            hint = ("You ignored action_scale and action_offset: the critic must see the action in the environment's box "
-                    "(this box is asymmetric).")
+        box = lambda scale, offset: np.asarray(networks.critic_apply(  # noqa: E731
+            state.critic, obs, networks.actor_apply(state.actor, obs, scale, offset)), np.float64)
+        hint = diagnose(value, expected, [
+            (-expected, "The sign is flipped: the actor maximises Q, and the optimiser minimises the loss."),
+            (-q_all[0].sum(), "You summed over the batch: average instead, so the step size does not depend on the batch size."),
+            (q_all[0].sum(), "The sign is flipped (the actor maximises Q, the optimiser minimises the loss), and you summed "
+                             "over the batch: average instead."),
+            (-q_all.mean(), "You averaged over both critics: critic_apply returns one row per critic, and the DPG follows the "
+                            "first critic's slope only (TD3 does the same)."),
+            (-q_all.sum(0).mean(), "You added both critics: critic_apply returns one row per critic, and the DPG follows the "
+                                   "first critic's slope only."),
+            (lambda: -q_all[1].mean(), "You used the second critic: the DPG follows the first critic's slope (row 0)."),
+            (-q_unscaled.mean(), "You ignored action_scale and action_offset: the critic must see the action in the "
+                                 "environment's box (this box is asymmetric)."),
+            (lambda: -box(state.action_scale, 0.0)[0].mean(), "You ignored action_offset: the environment's box is not "
+                                                              "centred at 0 (this one is asymmetric)."),
+            (lambda: -box(1.0, state.action_offset)[0].mean(), "You ignored action_scale: the critic must see the action in "
+                                                               "the environment's units."),
+            (lambda: -box(state.action_offset, state.action_scale)[0].mean(), "You swapped action_scale and action_offset."),
+        ], FLOAT32)
         worst = max(worst, compare(label, f"actor loss value ({n_critics} critic{'s' * (n_critics > 1)})", value, expected, FLOAT32,
                                    hint))
         try:
@@ -136,27 +152,30 @@ def polyak_update(student_fn, seed: int = 33) -> None:
     for target, tau in [(trees[0], 0.005), (trees[1], float(rng.uniform(0.05, 0.5))), (trees[0], float(rng.uniform(0.05, 0.5)))]:
         online = jax.tree_util.tree_map(lambda x: x + rng.normal(size=x.shape), target)
         expected = jax.tree_util.tree_map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
-        swapped = jax.tree_util.tree_map(lambda t, o: tau * t + (1.0 - tau) * o, target, online)
-        typed = jax.tree_util.tree_map(lambda t, o: 0.995 * t + 0.005 * o, target, online)
-        only_online = jax.tree_util.tree_map(lambda t, o: tau * o, target, online)
+        mix = lambda f: (lambda: jax.tree_util.tree_map(f, target, online))  # noqa: E731  a candidate, formed lazily
         yours = call_on_copies(label, student_fn, target, online, tau, names=["target", "online", "tau"])
         leaves_y, leaves_e = jax.tree_util.tree_leaves(yours), jax.tree_util.tree_leaves(expected)
         if jax.tree_util.tree_structure(yours) != jax.tree_util.tree_structure(expected):
-            same_values = len(leaves_y) == len(leaves_e) and all(matches(y, e) for y, e in zip(leaves_y, leaves_e))
+            same_values = matches(leaves_y, leaves_e)
             what = "the right values in the wrong pytree structure" if same_values else f"{len(leaves_y)} arrays in another structure"
             fail(label, f"(Polyak update): you returned {what}: {jax.tree_util.tree_structure(yours)}; expected the same nesting "
                         f"as target, {jax.tree_util.tree_structure(expected)}. Map over the two pytrees leaf by leaf "
                         "(jax.tree_util has a function for this) instead of collecting the leaves in a list.")
-        def pick(candidates):
-            return all(matches(y, c) for y, c in zip(leaves_y, jax.tree_util.tree_leaves(candidates)))
-
-        hint = HINT
-        if pick(swapped):
-            hint = "You swapped the roles: the target moves a small step tau towards the online network, not the reverse."
-        elif tau != 0.005 and pick(typed):
-            hint = "You typed in tau = 0.005: use the argument tau (this call passes another value)."
-        elif pick(only_online):
-            hint = "You dropped the target's own share: the new target is a weighted average of the old target and the online network."
+        hint = diagnose(yours, expected, [
+            (mix(lambda t, o: tau * t + (1.0 - tau) * o), "You swapped the roles (or the arguments target and online): the "
+                                                          "target moves a small step tau towards the online network, not the reverse."),
+            (mix(lambda t, o: 0.995 * t + 0.005 * o), "You typed in tau = 0.005: use the argument tau (this call passes another value)."),
+            (mix(lambda t, o: tau * o), "You dropped the target's own share: the new target is a weighted average of the old "
+                                        "target and the online network."),
+            (mix(lambda t, o: t + tau * o), "You added tau times the online network without taking the same share off the "
+                                            "target: the weights of an average sum to 1."),
+            (mix(lambda t, o: t + tau * (t - o)), "The step goes the wrong way: the target moves towards the online network, "
+                                                  "not away from it."),
+            (mix(lambda t, o: o), "You copied the online network (a hard update): the target moves only a fraction tau of the way."),
+            (mix(lambda t, o: t), "The target did not move: it moves a fraction tau towards the online network."),
+            (mix(lambda t, o: (1.0 - tau) * o + tau * o), "Both shares are of the online network: the new target averages the "
+                                                          "old target and the online network."),
+        ], FLOAT64)
         for i, (y, e) in enumerate(zip(leaves_y, leaves_e)):
             worst = max(worst, compare(label, f"Polyak update with tau = {tau:.3f}, leaf {i}", y, e, FLOAT64, hint))
     passed(label, worst)
@@ -174,19 +193,28 @@ def clipped_double_q_target(student_fn, seed: int = 34) -> None:
         expected = reward + gamma * (1 - terminated) * np.minimum(q1, q2)
         yours = call_on_copies(label, student_fn, reward, terminated, q1, q2, gamma, names=["reward", "terminated", "q1_next", "q2_next", "gamma"])
         alive = gamma * (1 - terminated)
-        hint = HINT
-        if matches(yours, reward + alive * np.maximum(q1, q2)):
-            hint = "You took the larger of the two critics: that makes overestimation worse. TD3 keeps the more pessimistic one."
-        elif matches(yours, reward + alive * (q1 + q2) / 2):
-            hint = "You averaged the two critics: an average of two noisy estimates is still maximised by the actor. TD3 is pessimistic."
-        elif matches(yours, reward + alive * min(q1.min(), q2.min())) or matches(yours, reward + alive * np.minimum(q1.min(), q2)):
-            hint = "You reduced over the whole batch: compare the two critics transition by transition."
-        elif matches(yours, reward + gamma * np.minimum(q1, q2)):
-            hint = "You bootstrap through terminations: a terminal state has no future value."
-        elif matches(yours, reward + alive * q1):
-            hint = "You used only the first critic: the target takes both into account."
-        elif gamma != 0.99 and matches(yours, reward + 0.99 * (1 - terminated) * np.minimum(q1, q2)):
-            hint = "You typed in gamma = 0.99: use the argument gamma (this call passes another value)."
+        low = np.minimum(q1, q2)
+        hint = diagnose(yours, expected, [
+            (reward + alive * np.maximum(q1, q2), "You took the larger of the two critics: that makes overestimation worse. "
+                                                  "TD3 keeps the more pessimistic one."),
+            (reward + alive * (q1 + q2) / 2, "You averaged the two critics: an average of two noisy estimates is still "
+                                             "maximised by the actor. TD3 is pessimistic."),
+            (reward + alive * min(q1.min(), q2.min()), "You reduced over the whole batch: compare the two critics transition "
+                                                       "by transition."),
+            (lambda: reward + alive * np.minimum(q1.min(), q2), "You reduced over the whole batch: compare the two critics "
+                                                               "transition by transition."),
+            (reward + gamma * low, "You bootstrap through terminations: a terminal state has no future value."),
+            (reward + gamma * terminated * low, "Your mask is inverted: a terminal state is the one without a future."),
+            (reward + alive * q1, "You used only the first critic: the target takes both into account."),
+            (reward + alive * q2, "You used only the second critic: the target takes both into account."),
+            (reward - alive * low, "The bootstrap enters with a plus sign: the target is reward plus the discounted future."),
+            (reward + (1 - terminated) * low, "The discount is missing: the next state's value counts gamma times."),
+            (gamma * (reward + (1 - terminated) * low), "You discounted the reward too: only the future is discounted."),
+            (np.minimum(reward + alive * q1, q2), "You took the minimum with the bare second critic: both critics' values are "
+                                                  "the next state's, so compare them before adding the reward."),
+            (reward + 0.99 * (1 - terminated) * low, "You typed in gamma = 0.99: use the argument gamma (this call passes "
+                                                     "another value)."),
+        ], FLOAT64)
         worst = max(worst, compare(label, f"clipped double-Q target (gamma = {gamma:.3f})", yours, expected, FLOAT64,
                                    hint, describe=lambda i: f"transition {i[0]}"))
     passed(label, worst)
@@ -208,17 +236,29 @@ def smoothed_target_action(student_fn, seed: int = 35) -> None:
         eps = rng.normal(size=(n, 3)) * 0.6
         expected = np.clip(next_action + np.clip(eps, -noise_clip, noise_clip), low, high)
         yours = call_on_copies(label, student_fn, next_action, eps, noise_clip, low, high, names=["next_action", "eps", "noise_clip", "low", "high"])
-        hint = HINT
-        if matches(yours, np.clip(next_action + eps, low, high)):
-            hint = "You did not clip the noise itself: a large draw would evaluate the target far from the target policy's action."
-        elif matches(yours, next_action + np.clip(eps, -noise_clip, noise_clip)):
-            hint = "The smoothed action can leave the action box: bring it back inside [low, high]."
-        elif matches(yours, np.clip(next_action + np.clip(eps, -noise_clip, noise_clip), -high, high)):
-            hint = "You clipped to [-high, high]: this box is asymmetric, its lower bound is low, not -high."
-        elif matches(yours, np.clip(next_action + np.clip(eps, -0.5, 0.5), low, high)):
-            hint = "You typed in noise_clip = 0.5: use the argument noise_clip (this call passes another value)."
-        elif matches(yours, np.clip(next_action + np.clip(eps, low, high), low, high)):
-            hint = "The noise is clipped to [-noise_clip, noise_clip], a small interval around 0, not to the action box."
+        noise = np.clip(eps, -noise_clip, noise_clip)
+        hint = diagnose(yours, expected, [
+            (np.clip(next_action + eps, low, high), "You did not clip the noise itself: a large draw would evaluate the "
+                                                    "target far from the target policy's action."),
+            (next_action + noise, "The smoothed action can leave the action box: bring it back inside [low, high]."),
+            (np.clip(next_action, low, high) + noise, "You clipped before adding the noise, so the smoothed action can leave "
+                                                      "the action box: bring it back inside [low, high] after adding it."),
+            (np.clip(next_action + noise, -high, high), "You clipped to [-high, high]: this box is asymmetric, its lower "
+                                                        "bound is low, not -high."),
+            (np.clip(next_action + noise, -1.0, 1.0), "You clipped to [-1, 1]: clip to this box's bounds low and high."),
+            (np.clip(next_action + noise, high, low), "You swapped low and high in the clip."),
+            (np.clip(next_action + np.clip(eps, -0.5, 0.5), low, high), "You typed in noise_clip = 0.5: use the argument "
+                                                                       "noise_clip (this call passes another value)."),
+            (np.clip(next_action + np.clip(eps, low, high), low, high), "The noise is clipped to [-noise_clip, noise_clip], "
+                                                                       "a small interval around 0, not to the action box."),
+            (np.clip(next_action + np.clip(eps, 0.0, noise_clip), low, high), "You clipped the noise to [0, noise_clip]: "
+                                                                             "negative draws are kept, down to -noise_clip."),
+            (np.clip(next_action - noise, low, high), "The noise is added to the action, not subtracted."),
+            (np.clip(next_action + noise_clip * eps, low, high), "You scaled the noise by noise_clip: clip it to "
+                                                                "[-noise_clip, noise_clip] instead (eps is already scaled)."),
+            (np.clip(np.clip(next_action + eps, low, high), -noise_clip, noise_clip), "The two clips are swapped: the noise "
+             "goes to [-noise_clip, noise_clip], the smoothed action to [low, high]."),
+        ], FLOAT64)
         worst = max(worst, compare(label, "smoothed target action" + (" (noise_clip per dimension)" if np.ndim(noise_clip) else ""),
                                    yours, expected, FLOAT64, hint,
                                    describe=lambda i: f"sample {i[0]}, component {i[1]}"))
@@ -246,15 +286,24 @@ def actor_update_steps(student_fn, seed: int = 36) -> None:
         except (TypeError, ValueError):
             fail(label, f"(actor update steps): expected a list of integers, got {type(yours).__name__}")
         if mine != expected:
-            hint = HINT
-            if mine == [i for i in range(n) if i % delay == 0]:
-                hint = "Count critic updates from 1: the first actor update comes after the first policy_delay critic updates."
-            elif mine == list(range(1, n + 1)):
-                hint = "That is every critic update (DDPG): the actor waits for policy_delay critic updates each time."
-            elif mine == [i for i in range(1, n + 1) if i % delay == 1 % delay]:
-                hint = "Off by one: the actor updates after the critic has been updated policy_delay times, not at the first one."
-            elif mine == [i for i in range(1, n) if i % delay == 0]:
-                hint = "You dropped the last critic update: range(a, b) stops before b."
+            hint = diagnose(mine, expected, [
+                ([i for i in range(n) if i % delay == 0], "Count critic updates from 1: the first actor update comes after "
+                                                          "the first policy_delay critic updates."),
+                (list(range(1, n + 1)), "That is every critic update (DDPG): the actor waits for policy_delay critic "
+                                        "updates each time."),
+                ([i for i in range(1, n + 1) if i % delay == 1 % delay], "Off by one: the actor updates after the critic has "
+                                                                         "been updated policy_delay times, not at the first one."),
+                ([i for i in range(1, n) if i % delay == 0], "You dropped the last critic update: range(a, b) stops before b."),
+                ([i - 1 for i in expected], "Your steps are 0-based: the exercise counts critic updates from 1."),
+                ([i for i in range(1, n + 1) if i % delay != 0], "Inverted: those are the critic updates the actor waits "
+                                                                 "through; it updates at the others."),
+                ([i for i in range(1, n + 2) if i % delay == 0], "One update past the end: there are only n_critic_updates "
+                                                                 "critic updates, range(a, b) stops before b."),
+                ([i for i in range(delay, n + 1, delay + 1)], "You waited policy_delay updates between actor updates: the "
+                                                              "actor updates every policy_delay-th critic update."),
+                ([i for i in range(1, n + 1) if i % 2 == 0], "You typed in policy_delay = 2: use the argument (this call "
+                                                             "passes others)."),
+            ], 0.0)
             fail(label, f"(actor update steps, policy_delay = {delay}, {n} critic updates): yours {mine}, expected {expected}. {hint}")
     passed(label)
 
@@ -291,40 +340,48 @@ def td3_target(student_fn, seed: int = 37) -> None:
         noise_clip = config.target_noise_clip * state.action_scale
         gamma = config.gamma
 
-        def target_with(actor, critic, obs, smooth=True, box=None, reduce=lambda q: jnp.min(q, axis=0), bootstrap=True, g=gamma):
-            a = networks.actor_apply(actor, obs, state.action_scale, state.action_offset)
-            lo, hi = (state.action_offset - state.action_scale, state.action_offset + state.action_scale) if box is None else box
-            if smooth:
-                a = jnp.clip(a + jnp.clip(eps, -noise_clip, noise_clip), lo, hi)
-            q = reduce(networks.critic_apply(critic, obs, a))
-            return np.asarray(batch.reward + g * ((1.0 - batch.terminated) if bootstrap else 1.0) * q, np.float64)
+        def target_with(actor="actor_target", critic="critic_target", obs="next_obs", smooth=True, box=None,
+                        reduce=lambda q: jnp.min(q, axis=0), bootstrap=True, g=gamma, clip_noise=True):
+            """What the target is with one switch flipped (all at their defaults: the right target)."""
+            def form():
+                o = getattr(batch, obs)
+                a = networks.actor_apply(getattr(state, actor), o, state.action_scale, state.action_offset)
+                lo, hi = (state.action_offset - state.action_scale, state.action_offset + state.action_scale) if box is None else box
+                if smooth:
+                    a = jnp.clip(a + (jnp.clip(eps, -noise_clip, noise_clip) if clip_noise else eps), lo, hi)
+                q = reduce(networks.critic_apply(getattr(state, critic), o, a))
+                return np.asarray(batch.reward + g * ((1.0 - batch.terminated) if bootstrap else 1.0) * q, np.float64)
+            return form
 
-        candidates = [
-            ("You used the online actor: the target's action comes from the target actor, the slowly moving copy.",
-             target_with(state.actor, state.critic_target, batch.next_obs)),
-            ("You used the online critics: the target evaluates with the target critics, the slowly moving copies.",
-             target_with(state.actor_target, state.critic, batch.next_obs)),
-            ("You evaluated at the current states: the target looks one step ahead, at next_obs.",
-             target_with(state.actor_target, state.critic_target, batch.obs)),
-            ("You left out target policy smoothing: perturb the target action with the clipped noise first.",
-             target_with(state.actor_target, state.critic_target, batch.next_obs, smooth=False)),
-            ("You clipped to [-1, 1]: the action box here is the environment's, from action_offset and action_scale.",
-             target_with(state.actor_target, state.critic_target, batch.next_obs, box=(-1.0, 1.0))),
-            ("You averaged the two target critics: TD3 keeps the more pessimistic one.",
-             target_with(state.actor_target, state.critic_target, batch.next_obs, reduce=lambda q: jnp.mean(q, axis=0))),
-            ("You used only the first target critic: the target takes both into account.",
-             target_with(state.actor_target, state.critic_target, batch.next_obs, reduce=lambda q: q[0])),
-            ("You bootstrap through terminations: a terminal state has no future value.",
-             target_with(state.actor_target, state.critic_target, batch.next_obs, bootstrap=False)),
-            ("You typed in gamma = 0.99: use the argument gamma (this call passes another value).",
-             target_with(state.actor_target, state.critic_target, batch.next_obs, g=0.99)),
-        ]
         yours = call_on_copies(label, student_fn, state, batch, eps, gamma, noise_clip, names=["state", "batch", "eps", "gamma", "noise_clip"])
-        hint = HINT
-        for text, wrong in candidates:
-            if matches(yours, wrong, 1e-5) and not matches(wrong, expected, 1e-5):
-                hint = text
-                break
+        hint = diagnose(yours, expected, [
+            (target_with(actor="actor"), "You used the online actor: the target's action comes from the target actor, the "
+                                         "slowly moving copy."),
+            (target_with(critic="critic"), "You used the online critics: the target evaluates with the target critics, the "
+                                           "slowly moving copies."),
+            (target_with(actor="actor", critic="critic"), "You used the online networks: the target comes from the target "
+                                                          "actor and the target critics, the slowly moving copies."),
+            (target_with(obs="obs"), "You evaluated at the current states: the target looks one step ahead, at next_obs."),
+            (target_with(smooth=False), "You left out target policy smoothing: perturb the target action with the clipped "
+                                        "noise first."),
+            (target_with(clip_noise=False), "The smoothing noise was not clipped: clip it to [-noise_clip, noise_clip] before "
+                                            "adding it."),
+            (target_with(box=(-1.0, 1.0)), "You clipped to [-1, 1]: the action box here is the environment's, from "
+                                           "action_offset and action_scale."),
+            (target_with(box=(-state.action_scale, state.action_scale)), "You clipped to [-action_scale, action_scale]: "
+             "the box is centred at action_offset."),
+            (target_with(box=(-jnp.inf, jnp.inf)), "The smoothed action can leave the action box: bring it back inside the "
+                                                   "environment's bounds."),
+            (target_with(reduce=lambda q: jnp.mean(q, axis=0)), "You averaged the two target critics: TD3 keeps the more "
+                                                                "pessimistic one."),
+            (target_with(reduce=lambda q: jnp.max(q, axis=0)), "You took the larger of the two target critics: TD3 keeps "
+                                                               "the more pessimistic one."),
+            (target_with(reduce=lambda q: q[0]), "You used only the first target critic: the target takes both into account."),
+            (target_with(reduce=lambda q: q[1]), "You used only the second target critic: the target takes both into account."),
+            (target_with(bootstrap=False), "You bootstrap through terminations: a terminal state has no future value."),
+            (target_with(g=0.99), "You typed in gamma = 0.99: use the argument gamma (this call passes another value)."),
+            (target_with(g=1.0), "The discount is missing: the next state's value counts gamma times."),
+        ], FLOAT32)
         worst = max(worst, compare(label, f"TD3 target (gamma = {gamma:.3f}, {len(low)}-d actions)", yours, expected, FLOAT32, hint,
                                    describe=lambda i: f"transition {i[0]}"))
     passed(label, worst)

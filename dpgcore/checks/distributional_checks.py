@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dpgcore import distributional
-from dpgcore.checks._base import call, compare, fail, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, passed
 from dpgcore.rl import nstep, per
 
 __all__ = ["categorical_projection", "cramer_distance", "closed_support", "nstep_target", "priority_weights"]
@@ -40,6 +40,54 @@ def _projection_cases(rng):
     return cases
 
 
+def _projection_variant(atoms, probs, support, clip=True, spacing=None, floor_ceil=False, swap=False, nearest=False,
+                        lower_only=False):
+    """A categorical projection as a student writes it, with a switch for each typical mistake (all off: right)."""
+    K = len(support)
+    dz = (support[-1] - support[0]) / (K - 1 if spacing is None else spacing)
+    x = np.clip(atoms, support[0], support[-1]) if clip else atoms
+    b = (x - support[0]) / dz
+    out = np.zeros(K)
+    for bj, pj in zip(b, probs):
+        if not clip and (bj < -1e-12 or bj > K - 1 + 1e-12):
+            continue  # an atom outside the support, dropped
+        bj = min(max(bj, 0.0), K - 1)
+        lo, up = int(np.floor(bj)), int(np.ceil(bj))
+        if nearest:
+            out[int(np.round(bj))] += pj
+        elif lower_only:
+            out[lo] += pj
+        elif floor_ceil:  # C51's floor/ceil form: an atom on a grid point gets weight 0 twice
+            out[lo] += pj * ((up - bj) if not swap else (bj - lo))
+            out[up] += pj * ((bj - lo) if not swap else (up - bj))
+        else:
+            frac = bj - lo
+            out[lo] += pj * ((1 - frac) if not swap else frac)
+            if up != lo or swap:
+                out[min(lo + 1, K - 1)] += pj * (frac if not swap else (1 - frac))
+    return out
+
+
+def _projection_pointer(yours, atoms, probs, support):
+    """Which of the projection's two properties (mass kept; inside the support, mean kept) yours breaks."""
+    mass = float(np.sum(yours)) if np.all(np.isfinite(yours)) else float("nan")
+    if not abs(mass - 1.0) <= 1e-9:
+        return f"Your projection's probabilities sum to {mass:.6g}; a projection must keep all the mass."
+    mean = float(probs @ atoms)
+    if np.all((atoms >= support[0]) & (atoms <= support[-1])) and abs(float(yours @ support) - mean) > 1e-9 * max(1.0, abs(mean)):
+        return "The mass is right but the mean moved: each atom's mass is split so that the mean stays where it was."
+    return "A projection keeps all the mass and, inside the support, the mean."
+
+
+def _projection_error(err):
+    """What an IndexError inside a projection most likely means."""
+    if isinstance(err, IndexError):
+        return (f"your function raised IndexError ({str(err).splitlines()[0]}): an atom's index ran past the support's "
+                "ends. Either the atom spacing is off (K atoms are K - 1 gaps apart) or an atom outside [v_min, v_max] was "
+                "not moved to the nearest end first.")
+    return None
+
+
 def categorical_projection(student_fn, seed: int = 111) -> None:
     """Exercise 11.1: ``student_fn(atoms, probs, support)`` projects a categorical onto the support, ``(K,)``."""
     label = "11.1"
@@ -47,25 +95,26 @@ def categorical_projection(student_fn, seed: int = 111) -> None:
     worst = 0.0
     for name, atoms, probs, support in _projection_cases(rng):
         expected = np.asarray(distributional.categorical_projection(atoms, probs, support))
-        yours = _as_array(label, f"projection, {name}", call(label, student_fn, atoms.copy(), probs.copy(), support.copy()),
-                          support.shape)
-        mass = float(np.sum(yours)) if np.all(np.isfinite(yours)) else float("nan")
-        hint = ""
-        inside = (atoms >= support[0]) & (atoms <= support[-1])
-        if abs(mass - 1.0) > 1e-9:
-            on_grid = np.isclose((np.clip(atoms, support[0], support[-1]) - support[0]) / (support[1] - support[0]) % 1.0, 0.0, atol=1e-9)
-            lost_on_grid = float(np.sum(probs[on_grid & inside]))
-            lost_outside = float(np.sum(probs[~inside]))
-            if abs((1.0 - mass) - lost_on_grid) < 1e-9 and lost_on_grid > 0:
-                hint = ("Your projection loses exactly the mass of the atoms that land on a support point: with a lower and an "
-                        "upper neighbour found by floor and ceil, both get weight 0 when they coincide.")
-            elif abs((1.0 - mass) - lost_outside) < 1e-9 and lost_outside > 0:
-                hint = "Your projection loses the mass of atoms outside the support: move them to the nearest end first."
-            else:
-                hint = f"Your projection's probabilities sum to {mass:.6g}; a projection must keep all the mass."
-        elif np.all(inside) and abs(float(yours @ support) - float(probs @ atoms)) > 1e-9 * max(1.0, abs(float(probs @ atoms))):
-            hint = ("The mass is right but the mean moved: rounding each atom to its nearest support point does that. Split each "
-                    "atom between its two neighbours so that the mean stays where it was.")
+        yours = _as_array(label, f"projection, {name}", call_on_copies(label, student_fn, atoms, probs, support,
+                                                                          names=["atoms", "probs", "support"],
+                                                                          explain=_projection_error), support.shape)
+        K = len(support)
+        v = lambda **switches: (lambda: _projection_variant(atoms, probs, support, **switches))  # noqa: E731
+        hint = diagnose(yours, expected, [
+            (v(floor_ceil=True), "Your projection loses exactly the mass of the atoms that land on a support point: with a "
+                                 "lower and an upper neighbour found by floor and ceil, both get weight 0 when they coincide."),
+            (v(clip=False), "Your projection loses the mass of atoms outside the support: move them to the nearest end first."),
+            (v(nearest=True), "The mass is right but the mean moved: rounding each atom to its nearest support point does "
+                              "that. Split each atom between its two neighbours so that the mean stays where it was."),
+            (v(lower_only=True), "You gave each atom's whole mass to its lower neighbour: split it between the two neighbours "
+                                 "so that the mean stays where it was."),
+            (v(swap=True), "The two neighbours' shares are swapped: the nearer support point gets the larger share."),
+            (v(swap=True, floor_ceil=True), "The two neighbours' shares are swapped: the nearer support point gets the "
+                                            "larger share."),
+            (v(spacing=K), f"You divided the support's width by K = {K}: K atoms are K - 1 gaps apart."),
+            (v(spacing=K, floor_ceil=True), f"You divided the support's width by K = {K}: K atoms are K - 1 gaps apart "
+                                            "(and floor/ceil drops atoms that land on a support point)."),
+        ], FLOAT64, pointer=_projection_pointer(yours, atoms, probs, support))
         worst = max(worst, compare(label, f"projection, {name}", yours, expected, FLOAT64, hint,
                                    describe=lambda i, s=support: f"support atom {i[0]} (z = {s[i[0]]:.4g})"))
     passed(label, worst)
@@ -84,23 +133,29 @@ def cramer_distance(student_fn, seed: int = 112) -> None:
         if trial == 0:
             q = p.copy()
         expected = float(distributional.cramer_distance(z, p, z, q))
-        yours = call(label, student_fn, z.copy(), p.copy(), q.copy())
-        hint = ""
+        yours = call_on_copies(label, student_fn, z, p, q, names=["support", "p", "q"])
         try:
             y = float(np.asarray(yours, dtype=np.float64))
         except (TypeError, ValueError):
             fail(label, f"(Cramér distance): expected one number, got {type(yours).__name__} of shape {np.shape(yours)}")
         dz = z[1] - z[0]
         gap = np.cumsum(p) - np.cumsum(q)
-        if expected > 0:
-            if np.isclose(y, expected**2, rtol=1e-8):
-                hint = "You returned the square of the distance: take the square root of the integral."
-            elif np.isclose(y, expected / np.sqrt(dz), rtol=1e-8):
-                hint = "The integral runs over x: each constant piece of the CDF gap is as wide as the atom spacing."
-            elif np.isclose(y, np.sqrt(dz * np.sum((p - q) ** 2)), rtol=1e-8) or np.isclose(y, np.sqrt(np.sum((p - q) ** 2)), rtol=1e-8):
-                hint = "You compared the probabilities; the Cramér distance compares the cumulative distribution functions."
-            elif np.isclose(y, dz * np.sum(np.abs(gap)), rtol=1e-8):
-                hint = "That is the Wasserstein-1 distance (absolute CDF gap); the Cramér distance squares the gap."
+        compare_probs = "You compared the probabilities; the Cramér distance compares the cumulative distribution functions."
+        hint = diagnose(y, expected, [
+            (expected**2, "You returned the square of the distance: take the square root of the integral."),
+            (expected / np.sqrt(dz), "The integral runs over x: each constant piece of the CDF gap is as wide as the atom spacing."),
+            (np.sqrt(dz * np.sum((p - q) ** 2)), compare_probs),
+            (np.sqrt(np.sum((p - q) ** 2)), compare_probs),
+            (dz * np.sum(np.abs(gap)), "That is the Wasserstein-1 distance (absolute CDF gap); the Cramér distance squares the gap."),
+            (dz * np.sqrt(np.sum(gap**2)), "The atom spacing belongs inside the square root: it is the width of each piece "
+                                           "of the integral of the squared gap."),
+            (np.sqrt(np.mean(gap**2)), "You averaged the squared gap over the atoms: integrate it over x, each piece as "
+                                       "wide as the atom spacing."),
+            (np.sqrt(np.sum(gap**2) * (z[-1] - z[0]) / len(z)), f"You took the atom spacing as the width over K = {len(z)}: "
+                                                               "K atoms are K - 1 gaps apart."),
+            (dz * np.sum(gap**2), "You returned the square of the distance: take the square root of the integral."),
+            (np.sqrt(dz * np.sum((np.cumsum(p) - q) ** 2)), "Accumulate both distributions: the gap is between the two CDFs."),
+        ], FLOAT64)
         worst = max(worst, compare(label, f"Cramér distance on [{z[0]:.2f}, {z[-1]:.2f}] with K = {K}", y, expected, FLOAT64, hint))
     passed(label, worst)
 
@@ -114,14 +169,26 @@ def closed_support(student_fn, seed: int = 113) -> None:
         r = rng.normal(size=int(rng.integers(3, 10))) * rng.uniform(0.5, 3) + rng.normal()
         gamma = float(rng.uniform(0.5, 0.99))
         expected = np.asarray(distributional.closed_support_bounds(r, gamma))
-        yours = _as_array(label, "(v_min, v_max)", call(label, student_fn, r.copy(), gamma), (2,))
-        hint = ""
-        if np.allclose(yours, [r.min(), r.max()]):
-            hint = "[min r, max r] holds one reward; a return adds up discounted rewards. Which x does x -> r + gamma x leave fixed?"
-        elif np.allclose(yours, [r.min() * gamma / (1 - gamma), r.max() * gamma / (1 - gamma)]):
-            hint = "Count the first reward too: the return starts with r_0, undiscounted."
-        elif np.allclose(yours, [r.max() / (1 - gamma), r.min() / (1 - gamma)]):
-            hint = "You returned (v_max, v_min): the lower end first."
+        yours = _as_array(label, "(v_min, v_max)", call_on_copies(label, student_fn, r, gamma, names=["rewards", "gamma"]), (2,))
+        lo, hi = r.min(), r.max()
+        hint = diagnose(yours, expected, [
+            (np.array([lo, hi]), "[min r, max r] holds one reward; a return adds up discounted rewards. Which x does "
+                                 "x -> r + gamma x leave fixed?"),
+            (np.array([lo, hi]) * gamma / (1 - gamma), "Count the first reward too: the return starts with r_0, undiscounted."),
+            (np.array([hi, lo]) / (1 - gamma), "You returned (v_max, v_min): the lower end first."),
+            (np.array([lo, hi]) * (1 - gamma), "You multiplied by (1 - gamma): the fixed point of x -> r + gamma x divides by it."),
+            (np.array([lo, hi]) / (1 + gamma), "A sign slipped: the fixed point of x -> r + gamma x solves x (1 - gamma) = r."),
+            (np.array([lo, hi]) / (1 - gamma**2), "The fixed point of x -> r + gamma x solves x (1 - gamma) = r: no square."),
+            (np.array([r.mean(), r.mean()]) / (1 - gamma), "You used the mean reward: the interval must hold every return, "
+                                                           "so its ends come from the smallest and the largest reward."),
+            (np.array([min(lo, 0.0), max(hi, 0.0)]) / (1 - gamma), "You included 0 in the interval: it is the smallest "
+                                                                   "interval closed under the maps, and 0 need not be in it."),
+            (np.array([lo, hi]) / (1 - 0.99), "You typed in gamma = 0.99: use the gamma argument."),
+            (np.array([lo, hi]) / (1 - 0.9), "You typed in gamma = 0.9: use the gamma argument."),
+            (np.array([-1, 1]) * np.abs(r).max() / (1 - gamma), "You made the interval symmetric with the largest |r|: the "
+                                                                "smallest closed interval has the smallest reward's fixed "
+                                                                "point at its lower end."),
+        ], FLOAT64)
         worst = max(worst, compare(label, f"(v_min, v_max) at gamma = {gamma:.3f}", yours, expected, FLOAT64, hint,
                                    describe=lambda i: "v_min" if i[0] == 0 else "v_max"))
     passed(label, worst)
@@ -142,36 +209,56 @@ def nstep_target(student_fn, seed: int = 121) -> None:
         r, term, trunc, v = _stream(rng, T)
         gamma = float(rng.uniform(0.8, 0.99))
         expected = nstep.nstep_targets(r, term, trunc, v, gamma, n)
-        yours = _as_array(label, f"n-step targets, n = {n}", call(label, student_fn, r.copy(), term.copy(), trunc.copy(), v.copy(), gamma, n), (T,))
-        hint = ""
-        if n > 1:
-            through_trunc = nstep.nstep_targets(r, term, np.zeros(T, bool), v, gamma, n)
-            trunc_as_term = nstep.nstep_targets(r, term | trunc, np.zeros(T, bool), v, gamma, n)
-            no_term = nstep.nstep_targets(r, np.zeros(T, bool), term | trunc, v, gamma, n)
-            if np.allclose(yours, through_trunc, atol=1e-9):
-                hint = "Your windows run past a truncation into the next episode; a window must stop at any episode end."
-            elif np.allclose(yours, trunc_as_term, atol=1e-9):
-                hint = "You stop bootstrapping at truncations: a time limit ends the window, but the state it reached still has a value."
-            elif np.allclose(yours, no_term, atol=1e-9):
-                hint = "You bootstrap after a termination: a terminal state has no future value."
-            else:
-                gn = np.array([_gamma_n_variant(r, term, trunc, v, gamma, n, t) for t in range(T)])
-                if np.allclose(yours, gn, atol=1e-9):
-                    hint = "A window cut short after m < n steps bootstraps with the discount of the m steps it took."
+        yours = _as_array(label, f"n-step targets, n = {n}", call_on_copies(
+            label, student_fn, r, term, trunc, v, gamma, n,
+            names=["rewards", "terminated", "truncated", "next_values", "gamma", "n"]), (T,))
+        w = lambda **switches: (lambda: _nstep_variant(r, term, trunc, v, gamma, n, **switches))  # noqa: E731
+        hint = diagnose(yours, expected, [
+            (w(stop_at_trunc=False), "Your windows run past a truncation into the next episode; a window must stop at any "
+                                     "episode end."),
+            (w(bootstrap_trunc=False), "You stop bootstrapping at truncations: a time limit ends the window, but the state it "
+                                       "reached still has a value."),
+            (w(bootstrap_term=True), "You bootstrap after a termination: a terminal state has no future value."),
+            (w(stop_at_term=False, stop_at_trunc=False), "Your windows run past episode ends into the next episode; a window "
+                                                         "must stop at any episode end."),
+            (w(gamma_n=True), "A window cut short after m < n steps bootstraps with the discount of the m steps it took."),
+            (w(extra=1), "Your windows hold n + 1 rewards: an n-step target sums n rewards, then bootstraps."),
+            (w(extra=-1), "Your windows hold n - 1 rewards: an n-step target sums n rewards, then bootstraps."),
+            (w(reward_discount=False), "The rewards inside the window are discounted too: reward k counts gamma^k times."),
+            (w(boot_power=-1), "The bootstrap is discounted once less than it should be: after m rewards it counts gamma^m times."),
+            (w(boot_power=1), "The bootstrap is discounted once more than it should be: after m rewards it counts gamma^m times."),
+            (w(value_index=1), "You bootstrapped from the value one step past the window's end: next_values[t] is already "
+                               "the value of the state after step t."),
+            (w(gamma=0.99), "You typed in gamma = 0.99: use the gamma argument."),
+        ], FLOAT64)
         worst = max(worst, compare(label, f"n-step targets, n = {n}, gamma = {gamma:.3f}", yours, expected, FLOAT64, hint,
                                    describe=lambda i, a=term, b=trunc: f"t = {i[0]} (terminated {int(a[i[0]])}, truncated {int(b[i[0]])})"))
     passed(label, worst)
 
 
+def _nstep_variant(r, term, trunc, v, gamma, n, stop_at_term=True, stop_at_trunc=True, bootstrap_trunc=True,
+                   bootstrap_term=False, gamma_n=False, extra=0, reward_discount=True, boot_power=0, value_index=0):
+    """n-step targets as a student writes them, with a switch for each typical mistake (all off: right)."""
+    T = len(r)
+    out = np.empty(T)
+    length = max(n + extra, 1)
+    for t in range(T):
+        total, k = 0.0, 0
+        while True:
+            total += (gamma**k if reward_discount else 1.0) * r[t + k]
+            k += 1
+            last = t + k - 1
+            if (stop_at_term and term[last]) or (stop_at_trunc and trunc[last]) or k == length or t + k == T:
+                break
+        stop = term[last] or (trunc[last] and not bootstrap_trunc)
+        value = 0.0 if stop and not (bootstrap_term and term[last]) else v[min(last + value_index, T - 1)]
+        out[t] = total + gamma ** ((length if gamma_n else k) + boot_power) * value
+    return out
+
+
 def _gamma_n_variant(r, term, trunc, v, gamma, n, t):
-    # the likely mistake: always gamma^n on the bootstrap
-    total, k = 0.0, 0
-    while True:
-        total += gamma**k * r[t + k]
-        k += 1
-        if term[t + k - 1] or trunc[t + k - 1] or k == n or t + k == len(r):
-            break
-    return total + gamma**n * (0.0 if term[t + k - 1] else v[t + k - 1])
+    """The target at ``t`` when every window bootstraps with gamma^n, cut short or not (a typical mistake)."""
+    return _nstep_variant(r, term, trunc, v, gamma, n, gamma_n=True)[t]
 
 
 def priority_weights(student_fn, seed: int = 122) -> None:
@@ -183,17 +270,29 @@ def priority_weights(student_fn, seed: int = 122) -> None:
         p = rng.exponential(size=N) + 1e-3
         P = p**alpha / np.sum(p**alpha)
         expected = per.importance_weights(P, N, beta)
-        yours = _as_array(label, f"weights, N = {N}", call(label, student_fn, p.copy(), alpha, beta), (N,))
-        hint = ""
+        yours = _as_array(label, f"weights, N = {N}", call_on_copies(label, student_fn, p, alpha, beta,
+                                                                       names=["priorities", "alpha", "beta"]), (N,))
         w_raw = (N * P) ** (-beta)
-        if np.allclose(yours, w_raw):
-            hint = "Normalise so that the largest weight is 1: the weights should only ever shrink an update."
-        elif np.allclose(yours, w_raw / w_raw.sum()):
-            hint = "Normalise by the largest weight, not by the sum."
-        elif alpha != 1 and np.allclose(yours, per.importance_weights(p / p.sum(), N, beta)):
-            hint = "The sampling probabilities use the priorities raised to alpha."
-        elif np.allclose(yours, (N * P) ** beta / np.max((N * P) ** beta)):
-            hint = "Frequently drawn transitions must count less, not more: check the sign of the exponent."
+        P1 = p / p.sum()
+        hint = diagnose(yours, expected, [
+            (w_raw, "Normalise so that the largest weight is 1: the weights should only ever shrink an update."),
+            (w_raw / w_raw.sum(), "Normalise by the largest weight, not by the sum."),
+            (w_raw / w_raw.min(), "You normalised by the smallest weight, so the weights grow an update: divide by the "
+                                  "largest, so that every weight is at most 1."),
+            (w_raw / w_raw.mean(), "Normalise by the largest weight, not by the mean."),
+            (per.importance_weights(P1, N, beta), "The sampling probabilities use the priorities raised to alpha."),
+            ((N * P) ** beta / np.max((N * P) ** beta), "Frequently drawn transitions must count less, not more: check the "
+                                                        "sign of the exponent."),
+            ((N * P) ** -alpha / np.max((N * P) ** -alpha), "The weights' exponent is beta; alpha shapes the sampling "
+                                                            "probabilities."),
+            (lambda: per.importance_weights((p**beta) / (p**beta).sum(), N, alpha), "You swapped alpha and beta: alpha "
+                                                                                   "shapes the sampling, beta corrects it."),
+            (1 / (N * P) / np.max(1 / (N * P)), "The exponent beta is missing: the correction is (N P)^(-beta), "
+                                                "annealed towards 1."),
+            (p ** (-beta) / np.max(p ** (-beta)), "You used the raw priorities where the sampling probabilities (raised to "
+                                                  "alpha and normalised) belong."),
+            (P ** (-beta), "Normalise so that the largest weight is 1 (and the weights use N P, not P)."),
+        ], FLOAT64)
         worst = max(worst, compare(label, f"importance weights, N = {N}, alpha = {alpha:.2f}, beta = {beta:.2f}", yours, expected,
                                    FLOAT64, hint, describe=lambda i: f"transition {i[0]}"))
     passed(label, worst)

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import tabular
-from dpgcore.checks._base import SEE_HINTS, call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
 
 __all__ = [
     "action_value_gradient",
@@ -89,16 +89,21 @@ def action_value_gradient(student_fn, mdp=None, seed: int = 1) -> None:
         reward, dynamics, no_normaliser = _dqda_parts(p, gamma, actions, V)
         typed = _dqda_parts(p, NOTEBOOK_GAMMA, actions, V)
         yours = call_on_copies(label, student_fn, p, gamma, actions, V, names=["params", "gamma", "actions", "V"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (reward, "You have only the reward's gradient: the action also steers the next state, whose value "
                      "is V (Hint 2)."),
             (dynamics, "You have only the dynamics term: add the reward's gradient."),
             (reward + dynamics / gamma, "The dynamics term is missing its discount."),
             (-reward + dynamics, "The reward's gradient has the wrong sign: r falls as a moves away from its target."),
             (reward + no_normaliser, "Your dP/da keeps only the j = k case of the softmax Jacobian (Exercise 0.3)."),
+            (reward - dynamics, "The dynamics term has the wrong sign: moving probability towards a state with a high "
+                                "V raises Q."),
+            (reward / p["curvature"] + dynamics, "The reward's gradient lost its curvature factor."),
+            (reward + dynamics * gamma, "The dynamics term is discounted twice: V is already the value from the next "
+                                        "state on, so one gamma."),
             *([(typed[0] + typed[1], "You typed in the notebook's gamma = 0.9: use the gamma argument (the check "
                                      "uses other discounts).")] if _typed_gamma(problem) else []),
-        ], default="Differentiate the one-step Bellman expression with V held fixed (Hint 1). " + SEE_HINTS)
+        ], EXACT, pointer="Differentiate the one-step Bellman expression with V held fixed (Hint 1). ")
         worst = max(worst, compare(label, f"grad_a Q on a {problem.n_states}-state MDP, gamma = {gamma}", yours,
                                    expected, EXACT, hint, describe=_state_component))
     passed(label, worst)
@@ -114,16 +119,20 @@ def state_visitation(student_fn, mdp=None, seed: int = 2) -> None:
         expected = np.asarray(ev.d)
         yours = call_on_copies(label, student_fn, P, mu0, gamma, names=["P", "mu0", "gamma"])
         y_sum = float(np.sum(yours)) if np.shape(yours) == expected.shape else float("nan")
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (expected / (1 - gamma), f"Yours sums to {y_sum:.4g} = 1/(1 - gamma): these are discounted state counts "
                                      "rho; normalise them to a distribution."),
             ((1 - gamma) * _resolvent(P, gamma, mu0), "You propagated mu0 against the arrows: P[s, s'] moves mass "
                                                       "from s to s', so a distribution is a row vector multiplied "
                                                       "from the left."),
             (mu0, "You returned mu0, the distribution at t = 0 only: d averages over all times, discounted."),
+            (P.T @ mu0, "You moved mu0 one step: d averages over all times, discounted."),
+            ((1 - gamma) * mu0 + gamma * P.T @ mu0, "You kept the first two terms of the series: d sums over all times."),
+            (lambda: (1 - gamma) * _resolvent(P, gamma**2, mu0, transpose=True), "The discount of step t is gamma^t: you "
+                                                                                "squared it."),
             *([((1 - NOTEBOOK_GAMMA) * _resolvent(P, NOTEBOOK_GAMMA, mu0, transpose=True),
                 "You typed in the notebook's gamma = 0.9: use the gamma argument.")] if _typed_gamma(problem) else []),
-        ], default="Write d as a discounted sum over time and sum the geometric series (Hint 1). " + SEE_HINTS)
+        ], EXACT, pointer="Write d as a discounted sum over time and sum the geometric series (Hint 1). ")
         worst = max(worst, compare(label, f"visitation d on a {problem.n_states}-state MDP, gamma = {gamma}", yours,
                                    expected, EXACT, hint, describe=lambda i: f"state {i[0]}"))
     passed(label, worst)
@@ -138,19 +147,21 @@ def assemble_dpg(student_fn, mdp=None, seed: int = 3) -> None:
         d, dqda, gamma = np.asarray(ev.d), np.asarray(ev.dqda), problem.gamma
         expected = np.asarray(tabular.dpg_gradient(problem, actions))
         yours = call_on_copies(label, student_fn, d, dqda, gamma, names=["d", "dqda", "gamma"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (d[:, None] * dqda, "You used d as the state weights, but d is normalised: the theorem weights by the "
                                 "discounted counts rho (notation box)."),
             ((1 - gamma) * d[:, None] * dqda, "You normalised twice: d is already a distribution, and the theorem "
                                               "needs the discounted counts rho."),
             (dqda / (1 - gamma), "You left out the state weights: states the policy rarely visits count less."),
+            (d / (1 - gamma), "You returned the state weights alone, one number per state: weight each state's row of "
+                              "dqda (d[:, None] broadcasts over the action components)."),
+            (np.sum(d[:, None] * dqda / (1 - gamma), axis=1), "You summed over the action components: weight each "
+                                                              "state's row of dqda, d[:, None], and keep its m entries."),
             (np.sum(d[:, None] * dqda / (1 - gamma), axis=0), "You summed over states: a table policy has one "
                                                               "parameter row per state, so the gradient is (n, m)."),
             *([(d[:, None] * dqda / (1 - NOTEBOOK_GAMMA), "You typed in the notebook's gamma = 0.9: use the gamma "
                                                           "argument.")] if _typed_gamma(problem) else []),
-        ], default="For a table policy the policy's Jacobian is the identity; weight each state (Hint 1). " + SEE_HINTS)
-        if np.shape(yours) == (problem.n_states,):
-            hint = "Weight each state's row of dqda: d[:, None] broadcasts over the action components."
+        ], EXACT, pointer="For a table policy the policy's Jacobian is the identity; weight each state (Hint 1). ")
         worst = max(worst, compare(label, f"DPG on a {problem.n_states}-state MDP, gamma = {gamma}", yours, expected,
                                    EXACT, hint, describe=_state_component))
     passed(label, worst)
@@ -188,7 +199,7 @@ def value_gradient(student_fn, mdp=None, seed: int = 8) -> None:
         P, dqda = np.asarray(ev.P), np.asarray(ev.dqda)
         g = np.einsum("smk,sm->sk", jac, dqda)
         yours = call_on_copies(label, student_fn, P, dqda, jac, gamma, names=["P", "dqda", "jacobians", "gamma"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (g, "You have only the first step, the change of today's action: V(s) also moves because the policy "
                 "changes the values of the states that follow (Hint 1)."),
             (_resolvent(P, gamma, g, transpose=True), "You propagated against the arrows: row s of the equation "
@@ -196,10 +207,15 @@ def value_gradient(student_fn, mdp=None, seed: int = 8) -> None:
             (gamma * _resolvent(P, gamma, P @ g), "You started the sum one step late: the first action's change "
                                                   "counts at t = 0 without discount."),
             (lambda: _resolvent(P, 1.0, g), "The discount is missing from the recursion."),
+            (-_resolvent(P, gamma, g), "The sign is flipped: the recursion adds the discounted next values."),
+            ((1 - gamma) * _resolvent(P, gamma, g), "You normalised the sum by (1 - gamma): grad_theta V is a plain "
+                                                    "discounted sum over time."),
+            (gamma * _resolvent(P, gamma, g), "The first step counts at t = 0 without discount."),
+            (g + gamma * P @ g, "You kept the first two steps of the recursion: V's gradient sums over all times."),
             *([(_resolvent(P, NOTEBOOK_GAMMA, g), "You typed in the notebook's gamma = 0.9: use the gamma "
                                                   "argument.")] if _typed_gamma(problem) else []),
-        ], default="Differentiate V(s) = Q(s, mu(s)) in theta and find the Bellman equation it satisfies "
-                   "(Hints 1 and 2). " + SEE_HINTS)
+        ], 1e-8, pointer="Differentiate V(s) = Q(s, mu(s)) in theta and find the Bellman equation it satisfies "
+                   "(Hints 1 and 2). ")
         worst = max(worst, compare(label, f"grad_theta V on a {problem.n_states}-state MDP, gamma = {gamma}", yours,
                                    expected, 1e-8, hint, describe=lambda i: f"state {i[0]}, parameter {i[1]}"))
     passed(label, worst)
@@ -222,14 +238,19 @@ def gaussian_score(student_fn, seed: int = 4) -> None:
         a = mu + sigma * rng.normal(size=m)
         expected = np.asarray(jax.grad(log_density)(jnp.asarray(mu), jnp.asarray(a), sigma))
         yours = call_on_copies(label, student_fn, a, mu, sigma, names=["a", "mu", "sigma"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (expected * sigma, "Yours is off by a factor sigma: the exponent divides by the variance, not the "
                                "standard deviation."),
             (-expected, "The sign is flipped: you differentiated in a, or wrote mu - a; raising mu towards a "
                         "raises the density."),
             (expected * sigma**2, "You forgot to divide by the variance."),
             (expected / 2, "Off by a factor 1/2: the square's derivative brings down a 2 that cancels the 1/2."),
-        ], default="Differentiate the log-density in mu (Hint 1). " + SEE_HINTS)
+            (expected / sigma, "Off by a factor 1/sigma: you divided by sigma^3 instead of the variance."),
+            (expected * sigma / 2, "You divided by 2 sigma: the square's derivative cancels the 1/2, and the exponent "
+                                   "divides by the variance."),
+            (np.sum(expected), "You summed over the components: the score has one entry per component of mu."),
+            (expected - 1 / sigma, "You mixed in the derivative in sigma: the normaliser does not depend on mu."),
+        ], EXACT, pointer="Differentiate the log-density in mu (Hint 1). ")
         worst = max(worst, compare(label, f"score with sigma = {sigma}", yours, expected, EXACT, hint,
                                    describe=lambda i: f"component {i[0]}"))
     passed(label, worst)
@@ -257,7 +278,7 @@ def gaussian_expectation(student_fn, seed: int = 5) -> None:
         for f, name in cases:
             expected = _quadrature(f, mu, sigma, n_points) / root  # the K-point rule itself, as asked
             yours = call_on_copies(label, student_fn, f, mu, sigma, n_points, names=["f", "mu", "sigma", "n_points"])
-            hint = diagnose(yours, [
+            hint = diagnose(yours, expected, [
                 (expected * root, "Your weights sum to sqrt(2 pi): normalise so that E[1] = 1."),
                 (_quadrature(f, mu, sigma, n_points, kind="h"), "These are hermgauss (physicists') nodes and "
                                                                 "weights, for the weight exp(-x^2): the exercise's "
@@ -271,8 +292,7 @@ def gaussian_expectation(student_fn, seed: int = 5) -> None:
                  "You scaled the nodes by the variance: scale by the standard deviation."),
                 *[(_quadrature(f, mu, sigma, k) / root, f"You used {k} nodes: use the n_points argument (the check "
                                                         "passes several).") for k in (20, 10, 5) if k != n_points],
-            ], default="Change variables so the Gaussian becomes the rule's weight, then normalise (Hint 2). "
-                       + SEE_HINTS)
+            ], 1e-9, pointer="Change variables so the Gaussian becomes the rule's weight, then normalise (Hint 2). ")
             # the same quadrature rule summed in another order: rounding only, ~1e-15
             worst = max(worst, compare(label, f"E[{name}] for mu = {mu:.3f}, sigma = {sigma:.3f}, n_points = {n_points}",
                                        yours, expected, 1e-9, hint))
@@ -323,17 +343,20 @@ def cubic_gap_constant(student_fn, seed: int = 9) -> None:
         expected = _cubic_mean_gradient(b, H, T, mu) - _cubic_gradient(b, H, T, mu)
         diag = np.array([3 * T[i, i, i] for i in range(m)])
         yours = call_on_copies(label, student_fn, b, H, T, mu, names=["b", "H", "T", "mu"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (2 * expected, "Twice the constant: the Taylor term of order sigma^2 carries a 1/2."),
             (expected / 3, "A third of the constant: each of the three places where a appears in the cubic term "
                            "contributes (T is symmetric)."),
             (diag, "You kept only the diagonal entries T_iii: the mixed terms T_ijj also survive the expectation."),
+            (-expected, "The sign is flipped: the gap is the stochastic gradient minus the deterministic one."),
+            (expected / 2, "Half the constant: the three places where a appears in the cubic term each bring one "
+                           "second derivative."),
             (np.zeros(m), "Zero: that holds for a quadratic reward (Stein), but the third derivative of a cubic "
                           "does not vanish."),
             (expected - 0.5 * np.trace(H) * np.ones(m), "The quadratic part contributes nothing to the gap: its "
                                                         "gradient is linear, and a linear function's mean is its "
                                                         "value at the mean."),
-        ], default="Expand E[grad r(mu + sigma x)] in sigma and keep the sigma^2 term (Hints 1 and 2). " + SEE_HINTS)
+        ], 1e-9, pointer="Expand E[grad r(mu + sigma x)] in sigma and keep the sigma^2 term (Hints 1 and 2). ")
         worst = max(worst, compare(label, f"gap constant C for a {m}-d cubic reward", yours, expected, 1e-9, hint,
                                    describe=lambda i: f"component {i[0]}"))
     passed(label, worst)
@@ -354,17 +377,20 @@ def dropped_term(student_fn, mdp=None, seed: int = 6) -> None:
         P, dqda, gamma = np.asarray(ev.P), np.asarray(ev.dqda), problem.gamma
         expected = np.asarray(parts.dropped)
         yours = call_on_copies(label, student_fn, P, dqda, d_beta, gamma, names=["P", "dqda", "d_beta", "gamma"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (np.asarray(parts.true), "This is the whole gradient of J_beta: the dropped term holds the first "
                                      "action fixed, so the policy acts from the next step on."),
             (np.asarray(parts.approximation), "This is the off-policy DPG, the term that is kept."),
             (expected / gamma, "The discount of the first transition is missing."),
+            (-expected, "The sign is flipped: the dropped term is the whole gradient minus the kept one."),
+            ((1 - gamma) * expected, "You normalised by (1 - gamma): the dropped term is a plain discounted sum."),
+            (gamma * expected, "One discount too many: the first transition is discounted once."),
             ((gamma * _resolvent(P, gamma, P @ d_beta))[:, None] * dqda,
              "You propagated d_beta against the arrows: it is a row vector, multiplied by P from the left."),
             *([((NOTEBOOK_GAMMA * _resolvent(P, NOTEBOOK_GAMMA, P.T @ d_beta, transpose=True))[:, None] * dqda,
                 "You typed in the notebook's gamma = 0.9: use the gamma argument.")] if _typed_gamma(problem) else []),
-        ], default="Differentiate Q(s, a) in theta with a held fixed and reuse Exercise 1.4's recursion (Hints 1 "
-                   "and 2). " + SEE_HINTS)
+        ], EXACT, pointer="Differentiate Q(s, a) in theta with a held fixed and reuse Exercise 1.4's recursion (Hints 1 "
+                   "and 2). ")
         worst = max(worst, compare(label, f"dropped term on a {problem.n_states}-state MDP, gamma = {gamma}", yours,
                                    expected, EXACT, hint, describe=_state_component))
     passed(label, worst)
@@ -388,7 +414,7 @@ def compatible_weights(student_fn, mdp=None, seed: int = 7) -> None:
         X, y = jac.reshape(n * m, -1), dqda.reshape(-1)
         rows = np.repeat(d, m)
         yours = call_on_copies(label, student_fn, jac, d, dqda, names=["jacobians", "d", "dqda"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (np.linalg.lstsq(X, y, rcond=None)[0], "You solved the unweighted least squares: weight each state's "
                                                    "equations by how often it is visited."),
             (np.linalg.lstsq(rows[:, None] * X, rows * y, rcond=None)[0],
@@ -396,7 +422,12 @@ def compatible_weights(student_fn, mdp=None, seed: int = 7) -> None:
              "d(s)^2: scale by the square root, or solve the normal equations."),
             (np.einsum("s,smk,sm->k", d, jac, dqda), "This is the right-hand side of the normal equations: "
                                                      "solve with the matrix on the left."),
-        ], default="Set the derivative of the weighted squared error in w to zero (Hint 1). " + SEE_HINTS)
+            (-expected, "The sign is flipped: the critic fits +grad_a Q."),
+            (lambda: np.linalg.solve(np.einsum("smk,sml->kl", jac, jac), np.einsum("s,smk,sm->k", d, jac, dqda)),
+             "Only the right-hand side is weighted by d: the matrix of the normal equations carries the same weights."),
+            (lambda: np.linalg.solve(np.einsum("s,smk,sml->kl", d, jac, jac), np.einsum("smk,sm->k", jac, dqda)),
+             "Only the matrix is weighted by d: the right-hand side of the normal equations carries the same weights."),
+        ], 1e-8, pointer="Set the derivative of the weighted squared error in w to zero (Hint 1). ")
         worst = max(worst, compare(label, f"compatible weights w on a {n}-state MDP", yours, expected, 1e-8, hint,
                                    describe=lambda i: f"component {i[0]} of w"))
     passed(label, worst)
@@ -423,13 +454,18 @@ def offpolicy_dpg(student_fn, mdp=None, seed: int = 10) -> None:
         weighted = d_beta[:, None] * dqda
         yours = call_on_copies(label, student_fn, features, scale, theta, d_beta, dqda,
                                names=["features", "scale", "theta", "d_beta", "dqda"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (features.T @ (scale * weighted), "The derivative of tanh is missing: the chain rule passes through it."),
             (features.T @ (scale * (1 - t) * weighted), "The derivative of tanh is 1 - tanh^2, not 1 - tanh."),
             (features.T @ ((1 - t**2) * weighted), "The action scale is missing from the chain rule."),
             (features.T @ (scale * (1 - t**2) * dqda), "You left out the behaviour's state weights d_beta."),
-        ], default="Write mu_theta(s)_i in terms of theta's column i and apply the chain rule (Hints 1 and 2). "
-                   + SEE_HINTS)
+            (-expected, "The sign is flipped: the gradient ascends J_beta."),
+            (expected / n, "You averaged over the states: d_beta already weights them, so sum."),
+            (features.T @ (scale * t * weighted), "The derivative of tanh is 1 - tanh^2, not tanh."),
+            (features.T @ (scale**2 * (1 - t**2) * weighted), "The action scale enters once: you multiplied by it twice."),
+            (features.T @ (scale * (1 - np.tanh(scale * features @ theta) ** 2) * weighted), "tanh's argument is "
+             "features @ theta: the scale multiplies tanh's output, not its input."),
+        ], 1e-9, pointer="Write mu_theta(s)_i in terms of theta's column i and apply the chain rule (Hints 1 and 2). ")
         worst = max(worst, compare(label, f"off-policy DPG, {n} states, {k} features", yours, expected, 1e-9, hint,
                                    describe=lambda i: f"feature {i[0]}, action component {i[1]}"))
     passed(label, worst)

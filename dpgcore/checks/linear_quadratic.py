@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from dpgcore import lqr
-from dpgcore.checks._base import SEE_HINTS, call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
 
 __all__ = ["lyapunov_fixed_point", "lqr_gradient", "natural_gradient_step", "noisy_lqr_gradient"]
 
@@ -54,7 +54,7 @@ def lyapunov_fixed_point(student_fn, prob=None, seed: int = 11) -> None:
         for n_iter in (3, 2000):
             expected = _iterate(F.T, M, p.gamma, n_iter)
             yours = call_on_copies(label, student_fn, F.T, M, p.gamma, n_iter, names=["F", "M", "gamma", "n_iter"])
-            hint = diagnose(yours, [
+            hint = diagnose(yours, expected, [
                 (_iterate(F.T, M, p.gamma, n_iter, left_transpose=True), "The transpose sits on the wrong side of X: "
                                                                          "F is the first argument as given."),
                 (lambda: _iterate(F.T, M, 1.0, n_iter), "The discount is missing from the map."),
@@ -64,7 +64,7 @@ def lyapunov_fixed_point(student_fn, prob=None, seed: int = 11) -> None:
                 (_iterate(F.T, M, p.gamma, n_iter + 1), "Off by one iteration: one step too many."),
                 *([(_iterate(F.T, M, p.gamma, 2000), "You ignored n_iter: the check also asks for 3 iterations.")]
                   if n_iter != 2000 else []),
-            ], default="Apply the map exactly n_iter times from X = M (Hint 1). " + SEE_HINTS)
+            ], 1e-9, pointer="Apply the map exactly n_iter times from X = M (Hint 1). ")
             # the contraction has rate rho(sqrt(gamma) F)^2 <= 0.81: 2000 iterations reach float64 rounding
             worst = max(worst, compare(label, f"Lyapunov iterate, n = {p.n}, n_iter = {n_iter}", yours, expected,
                                        1e-9, hint, describe=_entry))
@@ -87,7 +87,7 @@ def lqr_gradient(student_fn, prob=None, seed: int = 12) -> None:
         E = _E(p, K, P)
         yours = call_on_copies(label, student_fn, p.A, p.B, p.R, p.gamma, K, P, S,
                                names=["A", "B", "R", "gamma", "K", "P", "Sigma"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (E @ S, "Off by a factor 2: both terms of grad_u Q come from differentiating quadratic forms."),
             (2 * E, "The state distribution is missing: average the per-state gradient over rho_K, whose second "
                     "moment is Sigma."),
@@ -96,8 +96,15 @@ def lqr_gradient(student_fn, prob=None, seed: int = 12) -> None:
             (2 * _E(p, K, P, gamma=1.0) @ S, "The discount is missing: the next state's value is discounted."),
             (2 * ((p.R + p.gamma * p.B.T @ S @ p.B) @ K - p.gamma * p.B.T @ S @ p.A) @ P,
              "You swapped P and Sigma: the critic's slope uses the value matrix, the average uses the state moment."),
-        ], default="Differentiate Q_K(x, u) in u, set u = -Kx, multiply by the policy's Jacobian and average over "
-                   "rho_K (Hints 1 and 2). " + SEE_HINTS)
+            (lambda: 2 * S @ E.T, "You returned the transpose: the gradient has K's shape, m x n."),
+            (2 * (p.R @ K - p.gamma * p.B.T @ P @ p.A) @ S, "The term gamma B^T P B K is missing: the next state depends "
+                                                            "on u through B, and u = -Kx."),
+            (2 * (p.R + p.gamma * p.B.T @ P @ p.B) @ K @ S, "The term with A is missing: the next state is A x + B u, and "
+                                                             "both parts enter the critic's slope."),
+            (2 * ((p.R + p.gamma * p.B.T @ P @ p.B) @ K + p.gamma * p.B.T @ P @ p.A) @ S,
+             "The sign of the A term is flipped: with u = -Kx the next state is (A - BK) x."),
+        ], 1e-9, pointer="Differentiate Q_K(x, u) in u, set u = -Kx, multiply by the policy's Jacobian and average over "
+                   "rho_K (Hints 1 and 2). ")
         worst = max(worst, compare(label, f"LQR gradient, n = {p.n}, m = {p.m}", yours, expected, 1e-9, hint, describe=_entry))
     passed(label, worst)
 
@@ -115,16 +122,31 @@ def natural_gradient_step(student_fn, prob=None, seed: int = 13) -> None:
         E = _E(p, K, P)
         yours = call_on_copies(label, student_fn, p.A, p.B, p.R, p.gamma, K, P, step,
                                names=["A", "B", "R", "gamma", "K", "P", "step"])
-        hint = diagnose(yours, [
+        hint = diagnose(yours, expected, [
             (K + step * natural, "You stepped uphill: the cost is minimised."),
             (K - step * E, "Off by a factor 2 in the direction (the one of Exercise 4.2)."),
             (-step * natural, "You returned the change of K, not the new gain."),
             (K - step * 2 * _E(p, K, P, gamma=1.0), "The discount is missing."),
             (K - 0.05 * natural, "You typed in a step of 0.05: use the step argument (the check passes others)."),
-        ], default="Multiply Exercise 4.2's gradient by the inverse state moment and simplify (Hint 1). " + SEE_HINTS)
+            (lambda: K - step * np.asarray(lqr.cost_gradient(p, K)), "That is a plain gradient step: the natural "
+             "gradient multiplies by the inverse state moment, which cancels Sigma_K."),
+            (K - step * 4 * E, "Off by a factor 2 in the direction (the one of Exercise 4.2)."),
+            (K - step * 2 * ((p.R @ K) - p.gamma * p.B.T @ P @ p.A), "The term gamma B^T P B K is missing from the "
+                                                                     "direction."),
+            (K - 2 * E, "The step size is missing: scale the direction by step."),
+        ], 1e-9, pointer="Multiply Exercise 4.2's gradient by the inverse state moment and simplify (Hint 1). ")
         worst = max(worst, compare(label, f"natural-gradient step, n = {p.n}, step = {step:.3f}", yours, expected,
                                    1e-9, hint, describe=_entry))
     passed(label, worst)
+
+
+def _noise_shape_error(err):
+    """A shape error inside Exercise 4.4: most often the noise's covariance written as B^T B (m x m)."""
+    text = str(err).splitlines()[0] if str(err) else ""
+    if isinstance(err, ValueError) and ("broadcast" in text or "matmul" in text or "aligned" in text):
+        return (f"numpy raised ValueError ({text}): an m x m matrix met an n x n one. The likeliest cause: the noise's "
+                "covariance in the state written as B^T B; the noise enters through B, so it is B B^T, n x n.")
+    return None
 
 
 def noisy_lqr_gradient(student_fn, prob=None, seed: int = 14) -> None:
@@ -142,8 +164,8 @@ def noisy_lqr_gradient(student_fn, prob=None, seed: int = 14) -> None:
         moment = lambda M: np.asarray(lqr.lyapunov(F, M, g))  # noqa: E731
         S, S_bb, S_eye = moment(p.Sigma0), moment(p.B @ p.B.T), moment(np.eye(p.n))
         yours = call_on_copies(label, student_fn, p.A, p.B, p.R, g, K, P, p.Sigma0, sigma,
-                               names=["A", "B", "R", "gamma", "K", "P", "Sigma0", "sigma"])
-        hint = diagnose(yours, [
+                               names=["A", "B", "R", "gamma", "K", "P", "Sigma0", "sigma"], explain=_noise_shape_error)
+        hint = diagnose(yours, expected, [
             (2 * E @ S, "This is the noiseless gradient: the noise's cost depends on K through P_K."),
             (2 * E @ (S + sigma**2 / (1 - g) * S_bb), "The factor gamma is missing: the noise of step t reaches the "
                                                       "state at step t + 1, one discount later."),
@@ -152,8 +174,17 @@ def noisy_lqr_gradient(student_fn, prob=None, seed: int = 14) -> None:
             (2 * E @ (S + g * sigma / (1 - g) * S_bb), "The noise enters through its variance sigma^2, not sigma."),
             (2 * E @ (S + g * sigma**2 / (1 - g) * S_eye), "The noise enters the state through B: its covariance "
                                                            "there is not sigma^2 I."),
-        ], default="Write the noise's cost as a trace against P_K, then reuse Exercise 4.2 with a different "
-                   "initial moment (Hints 1 and 2). " + SEE_HINTS)
+            (lambda: 2 * E @ (S + g * sigma**2 / (1 - g) * moment(p.B.T @ p.B)), "You wrote B^T B for the noise's "
+             "covariance in the state: the noise enters through B, so it is B B^T (n x n)."),
+            (2 * E @ (S + g * sigma**2 / (1 - g) ** 2 * S_bb), "The factor 1/(1 - gamma) enters once: the noise's moment "
+                                                               "is propagated by the same Lyapunov equation."),
+            (2 * E @ (S + g**2 * sigma**2 / (1 - g) * S_bb), "One gamma too many: the noise of step t reaches the state "
+                                                             "at step t + 1, one discount later, once."),
+            (2 * E @ (S + (1 - g) * g * sigma**2 * S_bb), "You multiplied by (1 - gamma): the discounted sum over steps "
+                                                          "divides by it."),
+            (2 * E @ (S - g * sigma**2 / (1 - g) * S_bb), "The noise adds to the state moment: it cannot shrink it."),
+        ], 1e-9, pointer="Write the noise's cost as a trace against P_K, then reuse Exercise 4.2 with a different "
+                   "initial moment (Hints 1 and 2). ")
         worst = max(worst, compare(label, f"noisy LQR gradient, n = {p.n}, sigma = {sigma:.2f}", yours, expected,
                                    1e-9, hint, describe=_entry))
     passed(label, worst)

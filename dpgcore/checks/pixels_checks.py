@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import pixels
-from dpgcore.checks._base import call, compare, fail, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, matches, passed
 
 __all__ = ["gaussian_kl", "reparameterized_sample", "elbo", "encode_observation"]
 
@@ -20,15 +20,6 @@ FLOAT32 = 1e-4
 ENCODER_FLOAT32 = 1e-3
 
 
-def _close(a, b, rtol=1e-6) -> bool:
-    """Whether a student's value equals a candidate wrong answer (shapes first, so a mismatch is no crash)."""
-    try:
-        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    except (TypeError, ValueError):
-        return False
-    return a.shape == b.shape and bool(np.allclose(a, b, rtol=rtol, atol=1e-12))
-
-
 def gaussian_kl(student_fn, seed: int = 131) -> None:
     r"""Exercise 13.1: ``student_fn(mean, log_var)`` is KL(N(mean, diag exp(log_var)) || N(0, I)), summed over the last axis."""
     label = "13.1"
@@ -38,35 +29,38 @@ def gaussian_kl(student_fn, seed: int = 131) -> None:
         mean = rng.normal(size=shape) * rng.uniform(0.5, 2.0)
         log_var = rng.normal(size=shape) * rng.uniform(0.5, 2.0)
         expected = np.asarray(pixels.gaussian_kl(mean.copy(), log_var.copy()))
-        yours = call(label, student_fn, mean.copy(), log_var.copy())
+        yours = call_on_copies(label, student_fn, mean, log_var, names=["mean", "log_var"])
         d = shape[-1]
         var = np.exp(log_var)
         if np.shape(yours) == shape:
             fail(label, f"(KL): shape {shape}, expected {expected.shape}: the KL of a diagonal Gaussian is one number per "
                         "distribution; sum the coordinates' KLs over the last axis (they are independent).")
-        hint = "Write KL as E_q[log q(z) - log p(z)] for one coordinate, take the expectation term by term, then add the coordinates."
         terms = var + mean**2 - 1.0 - log_var
-        wrong = [
+        kl = lambda t: 0.5 * np.sum(t, axis=-1)  # noqa: E731
+        hint = diagnose(yours, expected, [
             (np.sum(terms, axis=-1), "Yours is twice the KL: the log-densities carry a factor 1/2."),
             (0.25 * np.sum(terms, axis=-1), "Yours is half the KL: count the factor 1/2 once."),
             (0.5 * np.mean(terms, axis=-1), f"Yours is the KL divided by d = {d}: sum over the coordinates, do not average."),
-            (0.5 * np.sum(np.exp(0.5 * log_var) + mean**2 - 1.0 - log_var, axis=-1),
-             "You used sigma where the variance sigma^2 = exp(log_var) belongs."),
-            (0.5 * np.sum(np.exp(2 * log_var) + mean**2 - 1.0 - 2 * log_var, axis=-1),
-             "You treated log_var as log sigma: it is log sigma^2, the log of the variance."),
-            (0.5 * np.sum(var + mean**2 - 1.0 + log_var, axis=-1),
-             "The sign of the log-variance term is flipped: E_q[log q] contributes -log sigma."),
-            (0.5 * np.sum(1.0 / var + mean**2 / var - 1.0 + log_var, axis=-1),
-             "You computed KL(N(0, I) || q), the reverse KL; the ELBO needs KL(q || N(0, I)), the expectation under q."),
-            (0.5 * np.sum(var - 1.0 - log_var, axis=-1), "The mean's term mu^2 is missing."),
-        ]
-        for candidate, text in wrong:
-            if _close(yours, candidate) and not _close(candidate, expected):
-                hint = text
-                break
+            (kl(np.exp(0.5 * log_var) + mean**2 - 1.0 - log_var), "You used sigma where the variance sigma^2 = exp(log_var) belongs."),
+            (kl(np.exp(2 * log_var) + mean**2 - 1.0 - 2 * log_var), "You treated log_var as log sigma: it is log sigma^2, "
+                                                                    "the log of the variance."),
+            (kl(var + mean**2 - 1.0 + log_var), "The sign of the log-variance term is flipped: E_q[log q] contributes -log sigma."),
+            (kl(1.0 / var + mean**2 / var - 1.0 + log_var), "You computed KL(N(0, I) || q), the reverse KL; the ELBO needs "
+                                                            "KL(q || N(0, I)), the expectation under q."),
+            (kl(var - 1.0 - log_var), "The mean's term mu^2 is missing."),
+            (kl(var + mean**2 - log_var), "The -1 is missing: it is the entropy's share, E_q[(z - mu)^2 / sigma^2] = 1 per "
+                                          "coordinate, and makes the KL zero when q is the prior."),
+            (kl(var + mean**2 + 1.0 - log_var), "The constant enters with a minus: -1 per coordinate, so that the KL is zero "
+                                                "when q is the prior."),
+            (kl(var + mean - 1.0 - log_var), "The mean enters squared: mu^2."),
+            (kl(var + mean**2 - 1.0 - np.log(np.abs(log_var))), "log_var is already the log of the variance: use it as it is."),
+            (-expected, "The sign is flipped: a KL is never negative."),
+            (0.5 * np.sum(terms), "You summed over every axis: the batch axes stay, one KL per distribution, summed over "
+                                  "the last axis only."),
+        ], FLOAT64)
         worst = max(worst, compare(label, f"KL for inputs of shape {shape}", yours, expected, FLOAT64, hint,
                                    describe=lambda i: f"distribution {i}" if i else "the value"))
-    if not _close(call(label, student_fn, np.zeros(4), np.zeros(4)), 0.0):
+    if not matches(call_on_copies(label, student_fn, np.zeros(4), np.zeros(4)), 0.0, 1e-12):
         fail(label, "(KL): not zero for mean 0, log_var 0, where q is the standard normal itself.")
     passed(label, worst)
 
@@ -79,19 +73,23 @@ def reparameterized_sample(student_fn, seed: int = 132) -> None:
     for shape in [(5,), (8, 3)]:
         mean, log_var, eps = rng.normal(size=shape) * 2, rng.normal(size=shape), rng.normal(size=shape)
         expected = np.asarray(pixels.reparameterize(mean, log_var, eps))
-        yours = call(label, student_fn, mean.copy(), log_var.copy(), eps.copy())
-        hint = "z must be mean + (standard deviation) * eps, elementwise, with the standard deviation computed from log_var."
-        wrong = [
+        yours = call_on_copies(label, student_fn, mean, log_var, eps, names=["mean", "log_var", "eps"])
+        std = np.exp(0.5 * log_var)
+        hint = diagnose(yours, expected, [
             (mean + np.exp(log_var) * eps, "You scaled eps by the variance exp(log_var); scale by the standard deviation."),
             (mean + log_var * eps, "log_var is the log of the variance, not a scale: turn it into a standard deviation first."),
             (mean + np.exp(2 * log_var) * eps, "log_var is log sigma^2, not log sigma."),
+            (mean + np.sqrt(np.abs(log_var)) * eps, "log_var is the log of the variance: exponentiate it before the square root."),
             (mean * np.ones_like(eps), "You returned the mean: the sample must depend on eps."),
-            (np.exp(0.5 * log_var) * eps, "The mean is missing: the sample is centred at mean."),
-        ]
-        for candidate, text in wrong:
-            if _close(yours, candidate):
-                hint = text
-                break
+            (std * eps, "The mean is missing: the sample is centred at mean."),
+            (mean - std * eps, "The eps term has the wrong sign (a minus happens to have the same law, but the check fixes "
+                               "eps, so the sample must use it as given)."),
+            (mean * std + eps, "You scaled the mean instead of eps: the standard deviation multiplies eps."),
+            (mean + std + eps, "The standard deviation multiplies eps, it is not added."),
+            (mean + np.exp(-0.5 * log_var) * eps, "The sign in the exponent is flipped: the standard deviation is "
+                                                  "exp(+log_var / 2)."),
+            (log_var + std * eps, "You centred the sample at log_var: it is centred at mean."),
+        ], FLOAT64, pointer="Turn log_var into a scale first (Hint 1).")
         worst = max(worst, compare(label, f"sample for inputs of shape {shape}", yours, expected, FLOAT64, hint))
     mean, log_var, eps = rng.normal(size=4), rng.normal(size=4), rng.normal(size=4)
     try:
@@ -119,31 +117,38 @@ def elbo(student_fn, seed: int = 133) -> None:
         x = rng.uniform(size=(n, image_size)).astype(np.float32)
         eps = rng.normal(size=(n, latent_dim)).astype(np.float32)
         expected = np.asarray(pixels.elbo(params, x.copy(), eps.copy(), obs_sigma), np.float64)
-        yours = call(label, student_fn, params, x.copy(), eps.copy(), obs_sigma)
+        yours = call_on_copies(label, student_fn, params, x, eps, obs_sigma, names=["params", "x", "eps", "obs_sigma"])
         # the candidates, in float64 from the same pieces
         mean, log_var = (np.asarray(a, np.float64) for a in pixels.encode(params, x))
         z = mean + np.exp(0.5 * log_var) * eps
-        recon = np.asarray(pixels.decode(params, jnp.asarray(z, jnp.float32)), np.float64)
-        recon_at_mean = np.asarray(pixels.decode(params, jnp.asarray(mean, jnp.float32)), np.float64)
+        decode = lambda zz: np.asarray(pixels.decode(params, jnp.asarray(zz, jnp.float32)), np.float64)  # noqa: E731
+        recon = decode(z)
         sq = np.sum((x - recon) ** 2, axis=-1)
         const = image_size * np.log(obs_sigma * np.sqrt(2 * np.pi))
         kl = 0.5 * np.sum(np.exp(log_var) + mean**2 - 1 - log_var, axis=-1)
-        hint = ("The ELBO is the log-likelihood of x under the decoder's Gaussian at the sampled z, minus the KL of the "
-                "encoder's Gaussian from the prior.")
-        wrong = [
-            (-0.5 * sq / obs_sigma**2 - const + kl, "You added the KL: the ELBO subtracts it."),
-            (-0.5 * sq / obs_sigma**2 - kl, "The Gaussian's normalising constant, -D log(sigma sqrt(2 pi)) over D pixels, is missing."),
-            (-0.5 * np.sum((x - recon_at_mean) ** 2, axis=-1) / obs_sigma**2 - const - kl,
-             "You decoded the mean, not a sample: z = mean + sigma * eps with the eps given."),
+        loglik = -0.5 * sq / obs_sigma**2 - const
+        hint = diagnose(yours, expected, [
+            (loglik + kl, "You added the KL: the ELBO subtracts it."),
+            (-0.5 * sq / obs_sigma**2 - kl, "The Gaussian's normalising constant, summed over the D pixels, is missing."),
+            (lambda: -0.5 * np.sum((x - decode(mean)) ** 2, axis=-1) / obs_sigma**2 - const - kl,
+             "You decoded the mean, not a sample: draw z from the encoder's Gaussian with the eps given."),
+            (lambda: -0.5 * np.sum((x - decode(mean + np.exp(log_var) * eps)) ** 2, axis=-1) / obs_sigma**2 - const - kl,
+             "Your sample scales eps by the variance: scale by the standard deviation (Exercise 13.2)."),
             (-0.5 * sq / obs_sigma - const - kl, "Divide the squared error by the variance obs_sigma^2, not by obs_sigma."),
-            (-0.5 * sq / obs_sigma**2 - const, "The KL term is missing."),
+            (-sq / obs_sigma**2 - const - kl, "The squared error carries a factor 1/2 in the Gaussian's log-density."),
+            (loglik, "The KL term is missing."),
+            (-loglik + kl, "The sign is flipped: the ELBO is a log-likelihood minus a KL, the negative of the loss."),
             (-0.5 * np.mean((x - recon) ** 2, axis=-1) / obs_sigma**2 - np.log(obs_sigma * np.sqrt(2 * np.pi)) - kl,
              "You averaged over the pixels: the log-likelihood of an image is the sum over its pixels."),
-        ]
-        for candidate, text in wrong:
-            if _close(yours, candidate, 1e-4):
-                hint = text
-                break
+            (-0.5 * sq / obs_sigma**2 + const - kl, "The normalising constant enters with a minus: it is the log of a "
+                                                    "density's 1 / (sigma sqrt(2 pi)) per pixel."),
+            (-0.5 * sq / obs_sigma**2 - np.log(obs_sigma * np.sqrt(2 * np.pi)) - kl, "The normalising constant counts once "
+                                                                                      "per pixel: D times."),
+            (-0.5 * sq / obs_sigma**2 - const - 2 * kl, "The KL is twice too large: its closed form carries a factor 1/2 "
+                                                        "(Exercise 13.1)."),
+            (np.full(n, np.mean(loglik - kl)), "You averaged over the batch: return one ELBO per image."),
+            (np.mean(loglik - kl), "You averaged over the batch: return one ELBO per image."),
+        ], FLOAT32, pointer="Split the ELBO into the reconstruction term and the KL, and check each against its definition.")
         worst = max(worst, compare(label, f"ELBO ({n} images of {image_size} pixels, obs_sigma {obs_sigma:.3g})", yours,
                                    expected, FLOAT32, hint, describe=lambda i: f"image {i[0]}"))
     passed(label, worst)
@@ -166,30 +171,32 @@ def encode_observation(student_fn, vae_params, seed: int = 134) -> None:
             qvel = rng.normal(size=2)
             image = pixels.render(qpos)
             expected = np.concatenate([pixels.encode_numpy(host, pixels.frames_to_inputs(image)), qvel])
-            yours = call(label, student_fn, params, qpos.copy(), qvel.copy())
+            yours = call_on_copies(label, student_fn, params, qpos, qvel, names=["vae_params", "qpos", "qvel"])
             k = np.shape(host.decoder[0][0])[0]
-            out = lambda x: np.asarray(pixels._mlp_apply(host.encoder, np.asarray(x, np.float32), xp=np), np.float64)
+            out = lambda x: np.asarray(pixels._mlp_apply(host.encoder, np.asarray(x, np.float32), xp=np), np.float64)  # noqa: E731
             flat = image.reshape(-1)
-            hint = "Render the frame from qpos, scale it as the VAE saw it in training, encode, and append the measurements."
-            wrong = [
-                (np.concatenate([out(flat)[:k], qvel]), "The VAE was trained on pixels in [0, 1]: divide the uint8 frame by 255."),
-                (np.concatenate([out(image.T.reshape(-1) / 255.0)[:k], qvel]),
+            hint = diagnose(yours, expected, [
+                (lambda: np.concatenate([out(flat)[:k], qvel]), "The VAE was trained on pixels in [0, 1]: divide the uint8 "
+                                                                "frame by 255."),
+                (lambda: np.concatenate([out(image.T.reshape(-1) / 255.0)[:k], qvel]),
                  "Flatten the frame row by row (image.reshape(-1)), as in training: yours went column by column."),
-                (np.concatenate([out(flat / 255.0)[k:], qvel]), "You took the log-variance half of the encoder's output: the mean comes first."),
-                (np.concatenate([out(flat / 255.0)[:k], qpos]),
+                (lambda: np.concatenate([out(flat / 255.0)[k:], qvel]), "You took the log-variance half of the encoder's "
+                                                                        "output: the mean comes first."),
+                (lambda: np.concatenate([out(flat / 255.0)[:k], qpos]),
                  "The measurements are the velocities qvel: the frame already shows the positions."),
-                (out(flat / 255.0)[:k], "Append the measurements qvel: a single frame cannot show velocities."),
-            ]
-            for candidate, text in wrong:
-                if _close(yours, candidate, 1e-4):
-                    hint = text
-                    break
-            if np.shape(yours) == (k,):
-                fail(label, f"(observation): shape {np.shape(yours)}, expected {expected.shape}. Append the measurements qvel: "
-                            "a single frame cannot show velocities.")
+                (lambda: np.concatenate([qvel, out(flat / 255.0)[:k]]), "The order is the latent mean first, then qvel."),
+                (lambda: np.concatenate([out(flat / 255.0)[:k], qpos, qvel]), "Only the velocities are appended: the frame "
+                                                                              "already shows the positions."),
+                (lambda: np.concatenate([out(flat / 255.0), qvel]), "You kept the whole encoder output: the observation uses "
+                                                                    "its first half, the mean."),
+                (lambda: np.concatenate([out(flat / 127.5 - 1.0)[:k], qvel]), "The VAE was trained on pixels in [0, 1]: "
+                                                                               "divide the uint8 frame by 255."),
+                (lambda: out(flat / 255.0)[:k], "Append the measurements qvel: a single frame cannot show velocities."),
+            ], ENCODER_FLOAT32, pointer="Render the frame from qpos, scale it as the VAE saw it in training, encode, and "
+                                        "append the measurements.")
             if np.shape(yours) == expected.shape:
-                again = call(label, student_fn, params, qpos.copy(), qvel.copy())
-                if not _close(yours, again, 1e-9):
+                again = call_on_copies(label, student_fn, params, qpos, qvel, names=["vae_params", "qpos", "qvel"])
+                if not matches(yours, again, 1e-9):
                     fail(label, "(observation): two calls with the same qpos and qvel gave different observations. The agent "
                                 "needs a deterministic encoding: use the encoder's mean, not a sample of z.")
             worst = max(worst, compare(label, f"observation at qpos {np.round(qpos, 3)}", yours, expected, ENCODER_FLOAT32, hint,

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from dpgcore.checks._base import call_on_copies, compare, fail, matches, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, passed
 from dpgcore.rl import agent as agent_lib
 from dpgcore.rl import networks
 from dpgcore.rl.replay import Batch
@@ -29,7 +29,6 @@ __all__ = ["ddpg_update", "td3_update"]
 # float64 on both sides, the same operations in another order (jit vs eager): parameter changes agree to ~1e-13
 # relative; 1e-8 leaves room for Adam's division, and every typical mistake below is off by 1e-3 or more
 FLOAT64 = 1e-8
-HINT = "Open the hints above the exercise."
 # the parts of the state, in the order a mistake propagates: the critic first, the targets last
 PARTS = [("critic", "critic parameters"), ("critic_opt", "critic's optimizer state"), ("step", "step counter"),
          ("actor", "actor parameters"), ("actor_opt", "actor's optimizer state"), ("critic_target", "target critic"),
@@ -67,18 +66,19 @@ def _random_batch(rng, obs_dim, low, high, n):
 def _variant(state, batch, gamma, tau, actor_opt, critic_opt, eps=None, noise_clip=None, policy_delay=1, *,
              actor_through="updated", actor_row=0, polyak="after", online_target=False, target_gradient=False,
              keep_opt=False, fresh_opt=False, reduce="min", clip_noise=True, smooth=True, delay_from_old_step=False,
-             count_step=True, batch_sum=False):
+             count_step=True, batch_sum=False, polyak_swap=False, actor_sign=-1.0, mask=True, target_obs="next_obs"):
     """One update written out, with a switch for each typical mistake (all off: the right update)."""
     scale, offset = state.action_scale, state.action_offset
 
     def target_of(critic_params):
         actor, critic = (state.actor, critic_params) if online_target else (state.actor_target, state.critic_target)
-        a = networks.actor_apply(actor, batch.next_obs, scale, offset)
+        o = getattr(batch, target_obs)
+        a = networks.actor_apply(actor, o, scale, offset)
         if eps is not None and smooth:
             a = jnp.clip(a + (jnp.clip(eps, -noise_clip, noise_clip) if clip_noise else eps), offset - scale, offset + scale)
-        q = networks.critic_apply(critic, batch.next_obs, a)
-        q_next = jnp.min(q, axis=0) if reduce == "min" else jnp.mean(q, axis=0)
-        y = batch.reward + gamma * (1.0 - batch.terminated) * q_next
+        q = networks.critic_apply(critic, o, a)
+        q_next = {"min": lambda: jnp.min(q, axis=0), "mean": lambda: jnp.mean(q, axis=0), "first": lambda: q[0]}[reduce]()
+        y = batch.reward + gamma * ((1.0 - batch.terminated) if mask else 1.0) * q_next
         return y if target_gradient else jax.lax.stop_gradient(y)
 
     def critic_loss(critic_params):
@@ -97,12 +97,15 @@ def _variant(state, batch, gamma, tau, actor_opt, critic_opt, eps=None, noise_cl
         judge = critic if actor_through == "updated" else state.critic
 
         def actor_loss(p):
-            return -jnp.mean(networks.critic_apply(judge, batch.obs, networks.actor_apply(p, batch.obs, scale, offset))[actor_row])
+            q = networks.critic_apply(judge, batch.obs, networks.actor_apply(p, batch.obs, scale, offset))
+            return actor_sign * jnp.mean(q if actor_row == "mean" else q[actor_row])
 
         a_opt_in = actor_opt.init(state.actor) if fresh_opt else state.actor_opt
         updates, a_opt = actor_opt.update(jax.grad(actor_loss)(state.actor), a_opt_in, state.actor)
         actor = optax.apply_updates(state.actor, updates)
-    if (polyak == "after" and do_actor) or polyak == "every_step":
+    if ((polyak == "after" and do_actor) or polyak == "every_step") and polyak_swap:
+        actor_target, critic_target = agent_lib.polyak_update(actor, actor_target, tau), agent_lib.polyak_update(critic, critic_target, tau)
+    elif (polyak == "after" and do_actor) or polyak == "every_step":
         actor_target, critic_target = agent_lib.polyak_update(actor_target, actor, tau), agent_lib.polyak_update(critic_target, critic, tau)
     elif polyak == "hard" and do_actor:
         actor_target, critic_target = actor, critic
@@ -110,12 +113,6 @@ def _variant(state, batch, gamma, tau, actor_opt, critic_opt, eps=None, noise_cl
         a_opt, c_opt = state.actor_opt, state.critic_opt
     return state._replace(actor=actor, critic=critic, actor_target=actor_target, critic_target=critic_target,
                           actor_opt=a_opt, critic_opt=c_opt, step=state.step + 1 if count_step else state.step)
-
-
-def _same_state(a, b, rtol=1e-7) -> bool:
-    if jax.tree_util.tree_structure(a) != jax.tree_util.tree_structure(b):
-        return False
-    return all(matches(x, y, rtol) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
 
 
 def _leaf_names(tree) -> list[str]:
@@ -132,13 +129,8 @@ def _compare_states(label, what, yours, expected, before, candidates) -> float:
                     f"({len(jax.tree_util.tree_leaves(yours))} leaves, expected {len(jax.tree_util.tree_leaves(expected))}). "
                     "Return an AgentState with every field (state._replace(...) keeps the ones you do not change), and each "
                     "optimizer state as optax returned it.")
-    hint = HINT
-    if not _same_state(yours, expected, FLOAT64):  # only then form the typical wrong answers (each is a whole update)
-        for text, make_wrong in candidates:
-            wrong = make_wrong()
-            if _same_state(yours, wrong) and not _same_state(wrong, expected):
-                hint = text
-                break
+    # each candidate is a whole update, formed only when yours is not the right one
+    hint = diagnose(yours, expected, [(make_wrong, text) for text, make_wrong in candidates], FLOAT64)
     worst = 0.0
     for field, name in PARTS:
         y_part, e_part, b_part = getattr(yours, field), getattr(expected, field), getattr(before, field)
@@ -175,6 +167,13 @@ DDPG_MISTAKES = [
     ("The step counter did not move: one critic update adds one to state.step.", dict(count_step=False)),
     ("Your critic loss sums the squared TD errors over the batch: average them (Adam's moments carry the gradient's scale "
      "from one step to the next, so the scale is not harmless).", dict(batch_sum=True)),
+    ("You swapped target and online in the Polyak update: the targets move a fraction tau towards the online networks, "
+     "not the online networks' values towards the targets'.", dict(polyak_swap=True)),
+    ("Your actor follows +Q into the optimizer: the optimizer minimises, so the actor's loss is -Q, or it walks downhill "
+     "on the critic.", dict(actor_sign=1.0)),
+    ("You bootstrap through terminations: a terminal state has no future value.", dict(mask=False)),
+    ("Your TD target evaluates the target networks at the current states: it looks one step ahead, at next_obs.",
+     dict(target_obs="obs")),
 ]
 
 
@@ -222,6 +221,19 @@ TD3_MISTAKES = [
      dict(online_target=True)),
     ("The optimizer states are the ones that came in: return the states optax's update gave you.", dict(keep_opt=True)),
     ("The step counter did not move: one critic update adds one to state.step.", dict(count_step=False)),
+    ("The actor averaged both critics: the DPG goes through the first critic only.", dict(actor_row="mean")),
+    ("You used only the first target critic: TD3's target keeps the smaller of the two.", dict(reduce="first")),
+    ("You swapped target and online in the Polyak update: the targets move a fraction tau towards the online networks.",
+     dict(polyak_swap=True)),
+    ("Your actor follows +Q into the optimizer: the optimizer minimises, so the actor's loss is -Q.", dict(actor_sign=1.0)),
+    ("You bootstrap through terminations: a terminal state has no future value.", dict(mask=False)),
+    ("The actor stepped through the critic as it was before this update, and updated at every critic update.",
+     dict(actor_through="old", policy_delay=1)),
+    ("Your critic loss sums the squared TD errors over the batch: average them.", dict(batch_sum=True)),
+    ("You started each optimizer afresh (init inside the update): update the optimizer states that come in the agent "
+     "state, so Adam keeps its moments.", dict(fresh_opt=True)),
+    ("The targets moved before the optimizer steps: Polyak-average towards the networks as they are after this update.",
+     dict(polyak="before")),
 ]
 
 
