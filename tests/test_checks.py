@@ -338,6 +338,100 @@ CASES.update({
     }),
 })
 
+# ---------------------------------------------------------------- more wrong answers, derived from each exercise's math
+# (every factor, sign, transpose, normaliser, constant and argument the exercise has), and correct variants
+
+
+def _softmax_jac(W, c, a, plus=False, scale=1.0):
+    p = _softmax(W @ a + c)
+    return scale * (np.diag(p) + (1 if plus else -1) * np.outer(p, p)) @ W
+
+
+MORE = {
+    "0.1": {
+        "no division by the step": (lambda f, x, h: central_difference(f, x, h) * h, "did not divide by the step"),
+        "no division at all": (lambda f, x, h: central_difference(f, x, h) * 2 * h, "did not divide at all"),
+        "sign": (lambda f, x, h: -central_difference(f, x, h), "sign is flipped"),
+        "half steps": (lambda f, x, h: central_difference(f, x, h / 2), "h / 2 each way"),
+    },
+    "0.2": {
+        "linear term subtracted": (lambda A, b, x: (A + A.T) @ x - b, "subtracted it"),
+        "quadratic term twice": (lambda A, b, x: 2 * (A + A.T) @ x + b, "counted the quadratic term twice"),
+        "b times x": (lambda A, b, x: (A + A.T) @ x + b * x, "does not depend on x"),
+    },
+    "0.3": {
+        "c left out": (lambda W, c, a: softmax_transition_jacobian(W, np.zeros_like(c), a), "left out c"),
+        "plus for minus": (lambda W, c, a: _softmax_jac(W, c, a, plus=True), "enters with a minus"),
+        "log p differentiated": (lambda W, c, a: (np.eye(len(c)) - np.outer(_softmax(W @ a + c), np.ones(len(c)))) @ W, "log p"),
+        "factor 2": (lambda W, c, a: _softmax_jac(W, c, a, scale=2.0), "factor 2"),
+    },
+    "1.1": {
+        "dynamics sign": (lambda p, g, a, V: _reward_grad(p, a) - _dynamics(p, g, a, V), "dynamics term has the wrong sign"),
+        "no curvature": (lambda p, g, a, V: -(a - p["target"]) + _dynamics(p, g, a, V), "curvature factor"),
+        "discounted twice": (lambda p, g, a, V: _reward_grad(p, a) + g * _dynamics(p, g, a, V), "discounted twice"),
+    },
+    "1.2": {
+        "one step of mu0": (lambda P, mu0, g: P.T @ mu0, "one step"),
+        "two terms of the series": (lambda P, mu0, g: (1 - g) * mu0 + g * P.T @ mu0, "first two terms"),
+        "gamma squared": (lambda P, mu0, g: state_visitation(P, mu0, g**2) * (1 - g) / (1 - g**2), "squared it"),
+    },
+    "1.3": {
+        "summed over actions": (lambda d, q, g: np.sum(d[:, None] * q, axis=1) / (1 - g), "summed over the action components"),
+    },
+    "1.4": {
+        "sign": (lambda P, q, J, g: -value_gradient(P, q, J, g), "sign is flipped"),
+        "normalised": (lambda P, q, J, g: (1 - g) * value_gradient(P, q, J, g), "normalised the sum"),
+        "extra discount": (lambda P, q, J, g: g * value_gradient(P, q, J, g), "without discount"),
+        "two steps only": (lambda P, q, J, g: (lambda G: G + g * P @ G)(np.einsum("smk,sm->sk", J, q)), "first two steps"),
+    },
+    "2.1": {
+        "sigma cubed": (lambda a, mu, s: (a - mu) / s**3, "sigma^3"),
+        "2 sigma": (lambda a, mu, s: (a - mu) / (2 * s), "2 sigma"),
+        "summed": (lambda a, mu, s: np.sum((a - mu) / s**2), "summed over the components"),
+        "normaliser's derivative": (lambda a, mu, s: (a - mu) / s**2 - 1 / s, "normaliser does not depend on mu"),
+    },
+    "2.2": {
+        "10 points": (lambda f, mu, s, k: gaussian_expectation(f, mu, s, 10), "n_points"),
+    },
+    "2.3": {
+        "sign": (lambda b, H, T, mu: -cubic_gap_constant(b, H, T, mu), "sign is flipped"),
+        "halved": (lambda b, H, T, mu: 1.5 * np.einsum("ijj->i", T), "Half the constant"),
+    },
+    "3.1": {
+        "sign": (lambda P, q, d, g: -dropped_term(P, q, d, g), "sign is flipped"),
+        "normalised": (lambda P, q, d, g: (1 - g) * dropped_term(P, q, d, g), "normalised by (1 - gamma)"),
+        "discounted twice": (lambda P, q, d, g: g * dropped_term(P, q, d, g), "One discount too many"),
+    },
+    "3.2": {
+        "sign": (lambda J, d, q: -compatible_weights(J, d, q), "sign is flipped"),
+        "matrix unweighted": (lambda J, d, q: np.linalg.solve(np.einsum("sik,sil->kl", J, J), np.einsum("s,sik,si->k", d, J, q)), "Only the right-hand side"),
+        "right-hand side unweighted": (lambda J, d, q: np.linalg.solve(np.einsum("s,sik,sil->kl", d, J, J), np.einsum("sik,si->k", J, q)), "Only the matrix"),
+    },
+    "3.3": {
+        "sign": (lambda phi, c, t, d, q: -offpolicy_dpg(phi, c, t, d, q), "sign is flipped"),
+        "averaged over states": (lambda phi, c, t, d, q: offpolicy_dpg(phi, c, t, d, q) / len(phi), "averaged over the states"),
+        "tanh for its derivative": (lambda phi, c, t, d, q: phi.T @ (c * np.tanh(phi @ t) * d[:, None] * q), "not tanh"),
+        "scale inside tanh": (lambda phi, c, t, d, q: phi.T @ (c * (1 - np.tanh(c * phi @ t) ** 2) * d[:, None] * q), "scale multiplies tanh's output"),
+    },
+    "4.2": {
+        "no B P B K term": (lambda A, B, R, g, K, P, S: 2 * (R @ K - g * B.T @ P @ A) @ S, "B^T P B K is missing"),
+        "no A term": (lambda A, B, R, g, K, P, S: 2 * (R + g * B.T @ P @ B) @ K @ S, "term with A is missing"),
+        "A term sign": (lambda A, B, R, g, K, P, S: 2 * ((R + g * B.T @ P @ B) @ K + g * B.T @ P @ A) @ S, "sign of the A term"),
+    },
+    "4.3": {
+        "four E": (lambda A, B, R, g, K, P, t: K - t * 4 * _E(A, B, R, g, K, P), "factor 2"),
+        "no step size": (lambda A, B, R, g, K, P, t: K - 2 * _E(A, B, R, g, K, P), "step size is missing"),
+    },
+    "4.4": {
+        "B^T B": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 + g * s**2 / (1 - g) * B.T @ B), "B B^T"),
+        "1/(1 - gamma) twice": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 + g * s**2 / (1 - g) ** 2 * B @ B.T), "enters once"),
+        "noise subtracted": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 - g * s**2 / (1 - g) * B @ B.T), "cannot shrink"),
+    },
+}
+for _label, _more in MORE.items():
+    CASES[_label][2].update(_more)
+
+
 NOTEBOOK_PROBLEM = {"1", "3"}  # notebooks whose checks take the notebook's MDP
 
 
@@ -371,11 +465,34 @@ def test_wrong_answer_fails_naming_its_mistake(label, mistake):
     assert info.value.__cause__ is None and info.value.__suppress_context__, "a check failure must not chain a traceback"
 
 
-def test_every_exercise_has_at_least_three_wrong_answers():
+def test_every_exercise_has_at_least_six_wrong_answers():
     counts = collections.Counter(label for label, _ in WRONG)
     print("\nwrong answers per exercise: " + ", ".join(f"{label}: {counts[label]}" for label in sorted(CASES)))
     assert set(counts) == set(CASES)
-    assert min(counts.values()) >= 3, counts
+    assert min(counts.values()) >= 6, counts
+
+
+# correct variants: another route to the right answer is never named as a mistake
+CORRECT = [
+    ("0.2", lambda A, b, x: A @ x + A.T @ x + b),
+    ("0.2", lambda A, b, x: x @ A + A @ x + b),
+    ("0.3", lambda W, c, a: (lambda p: p[:, None] * (W - p @ W))(_softmax(W @ a + c))),
+    ("1.2", lambda P, mu0, g: (1 - g) * np.linalg.inv(np.eye(len(P)) - g * P).T @ mu0),
+    ("1.3", lambda d, q, g: np.diag(d) @ q / (1 - g)),
+    ("1.4", lambda P, q, J, g: np.linalg.inv(np.eye(len(P)) - g * P) @ np.einsum("smk,sm->sk", J, q)),
+    ("2.1", lambda a, mu, s: -(np.asarray(mu) - np.asarray(a)) / s / s),
+    ("3.2", lambda J, d, q: np.linalg.lstsq(np.sqrt(np.repeat(d, J.shape[1]))[:, None] * J.reshape(-1, J.shape[-1]),
+                                            np.sqrt(np.repeat(d, J.shape[1])) * q.reshape(-1), rcond=None)[0]),
+    ("3.3", lambda phi, c, t, d, q: np.einsum("sk,sm->km", phi, c * (1 - np.tanh(phi @ t) ** 2) * d[:, None] * q)),
+    ("4.1", lambda F, M, g, n: _iterate(F, M, g, n)),
+    ("4.3", lambda A, B, R, g, K, P, t: K - 2 * t * ((R + g * B.T @ P @ B) @ K - g * B.T @ P @ A)),
+]
+
+
+@pytest.mark.parametrize("label,fn", CORRECT, ids=[f"{c[0]}-{i}" for i, c in enumerate(CORRECT)])
+def test_a_correct_variant_passes_and_is_never_named(label, fn, capsys):
+    _run(CASES[label][0], fn, label)
+    assert capsys.readouterr().out.startswith(f"Exercise {label} passed")
 
 
 def test_failure_message_defines_the_relative_error():

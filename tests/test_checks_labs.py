@@ -89,12 +89,18 @@ def _update(mistake=None, delay=True):
         if mistake == "no delay" or int(count) % policy_delay == 0:
             judge = s.critic if mistake == "old critic" else critic
             row = 1 if mistake == "critic 2" else 0
-            loss = lambda p: -jnp.mean(networks.critic_apply(judge, batch.obs, networks.actor_apply(p, batch.obs, s.action_scale, s.action_offset))[row])
+            sign = 1.0 if mistake == "actor follows +Q" else -1.0
+
+            def loss(p):
+                q = networks.critic_apply(judge, batch.obs, networks.actor_apply(p, batch.obs, s.action_scale, s.action_offset))
+                return sign * jnp.mean(q if mistake == "actor averages the critics" else q[row])
             a_state = actor_opt.init(s.actor) if mistake == "fresh optimizer" else s.actor_opt
             updates, actor_opt_state = actor_opt.update(jax.grad(loss)(s.actor), a_state, s.actor)
             actor = optax.apply_updates(s.actor, updates)
             if mistake == "hard copy":
                 s = s._replace(actor_target=actor, critic_target=critic)
+            elif mistake == "polyak arguments swapped":
+                s = s._replace(actor_target=polyak(actor, s.actor_target, tau), critic_target=polyak(critic, s.critic_target, tau))
             elif mistake not in ("polyak before", "targets every step"):
                 s = s._replace(actor_target=polyak(s.actor_target, actor, tau), critic_target=polyak(s.critic_target, critic, tau))
         if mistake == "targets every step":
@@ -332,6 +338,111 @@ WRONG = {
 CASES = [(label, name, fn, keyword) for label, (_, _, wrongs) in WRONG.items() for name, fn, keyword in wrongs]
 
 
+# ---- more wrong answers, derived from each exercise's math, and correct variants ---------------------------------
+
+MORE = {
+    "5.1": [
+        ("Euler decay, exact noise", lambda x, xi, th, s, dt, mu=0.0: x + th * (mu - x) * dt + _ou_coeffs(th, s, dt)[1] * xi, "decay is Euler"),
+        ("kick scaled by its variance", lambda x, xi, th, s, dt, mu=0.0: mu + _ou_coeffs(th, s, dt)[0] * (x - mu) + _ou_coeffs(th, s, dt)[1] ** 2 * xi, "by its variance"),
+        ("exp(+theta dt)", lambda x, xi, th, s, dt, mu=0.0: mu + np.exp(th * dt) * (x - mu) + _ou_coeffs(th, s, dt)[1] * xi, "lost its minus"),
+    ],
+    "5.2": [
+        ("b not squared", lambda a, b: b / (1 - a**2), "b^2"),
+        ("multiplied", lambda a, b: b**2 * (1 - a**2), "multiplied by (1 - a^2)"),
+        ("(1 - a)^2", lambda a, b: b**2 / (1 - a) ** 2, "not the square of 1 - a"),
+        ("one kick", lambda a, b: b**2, "variance of one kick"),
+    ],
+    "5.3": [
+        ("Euler 1 - a", lambda th, s, dt: s**2 * dt / (th * dt), "1 - a^2 with a = 1 - theta dt"),
+        ("factor 2", lambda th, s, dt: s**2 / (2 * th * (2 - th * dt)), "A factor 2 slipped"),
+        ("exact decay with Euler's kick", lambda th, s, dt: s**2 * dt / (1 - np.exp(-2 * th * dt)), "exact decay"),
+    ],
+    "5.4": [
+        ("one step too many", lambda th, s, dt, k: s**2 / (2 * th) * (1 - np.exp(-2 * th * (k + 1) * dt)), "Off by one"),
+        ("decayed part", lambda th, s, dt, k: s**2 / (2 * th) * np.exp(-2 * th * k * dt), "kept the decayed part"),
+        ("no dt", lambda th, s, dt, k: s**2 / (2 * th) * (1 - np.exp(-2 * th * k)), "k steps last k dt"),
+        ("no 1/(2 theta)", lambda th, s, dt, k: s**2 * (1 - np.exp(-2 * th * k * dt)), "1/(2 theta)"),
+    ],
+    "6.1": [
+        ("mask inverted", lambda r, te, tr, q, g: r + g * te * q, "mask is inverted"),
+        ("no discount", lambda r, te, tr, q, g: r + (1 - te) * q, "discount is missing"),
+        ("no reward", lambda r, te, tr, q, g: g * (1 - te) * q, "reward is missing"),
+        ("reward discounted", lambda r, te, tr, q, g: g * (r + (1 - te) * q), "discounted the reward too"),
+    ],
+    "6.2": [
+        ("second critic", lambda a, c, o, s, f: -jnp.mean(networks.critic_apply(c, o, networks.actor_apply(a, o, s, f))[-1]), "second critic"),
+        ("offset ignored", lambda a, c, o, s, f: actor_loss(a, c, o, s, 0.0), "ignored action_offset"),
+    ],
+    "6.3": [
+        ("target kept in full", lambda t, o, tau: jax.tree_util.tree_map(lambda a, b: a + tau * b, t, o), "sum to 1"),
+        ("hard copy", lambda t, o, tau: jax.tree_util.tree_map(lambda a, b: b, t, o), "hard update"),
+        ("away from online", lambda t, o, tau: jax.tree_util.tree_map(lambda a, b: a + tau * (a - b), t, o), "wrong way"),
+    ],
+    "6.4": [
+        ("Polyak arguments swapped", _update("polyak arguments swapped", delay=False), "swapped target and online in the Polyak update"),
+        ("actor follows +Q", _update("actor follows +Q", delay=False), "follows +Q"),
+    ],
+    "7.1": [
+        ("second critic only", lambda r, d, q1, q2, g: r + g * (1 - d) * q2, "only the second critic"),
+        ("no discount", lambda r, d, q1, q2, g: r + (1 - d) * np.minimum(q1, q2), "discount is missing"),
+    ],
+    "7.2": [
+        ("box [-1, 1]", lambda a, e, c, lo, hi: np.clip(a + np.clip(e, -c, c), -1.0, 1.0), "[-1, 1]"),
+        ("noise subtracted", lambda a, e, c, lo, hi: np.clip(a - np.clip(e, -c, c), lo, hi), "not subtracted"),
+        ("noise scaled by the clip", lambda a, e, c, lo, hi: np.clip(a + c * e, lo, hi), "scaled the noise by noise_clip"),
+    ],
+    "7.3": [
+        ("0-based", lambda n, d: [k - 1 for k in range(1, n + 1) if k % d == 0], "0-based"),
+        ("inverted", lambda n, d: [k for k in range(1, n + 1) if k % d != 0], "Inverted"),
+    ],
+    "7.4": [
+        ("max of the critics", _td3_variant(reduce=lambda q: jnp.max(q, axis=0)), "larger of the two target critics"),
+        ("online actor and critics", _td3_variant(actor="actor", critic="critic"), "online networks"),
+    ],
+    "7.5": [
+        ("actor averages both critics", _update("actor averages the critics"), "averaged both critics"),
+    ],
+    "8.1": [
+        ("max at a*", lambda A, B: np.maximum(A[np.arange(len(A)), A.argmax(1)], B[np.arange(len(A)), A.argmax(1)]), "keeps the smaller"),
+        ("A[:, a*]", lambda A, B: np.minimum(A[:, A.argmax(1)], B[:, A.argmax(1)]), "pair each row with its own a*"),
+    ],
+    "8.2": [
+        ("sign of the density term", lambda m1, m2, s1, s2, r: 2 * (m2 + (m1 - m2) * ndtr((m1 - m2) / np.sqrt(s1**2 + s2**2 - 2 * r * s1 * s2))) - emax2(m1, m2, s1, s2, r), "enters with a plus"),
+        ("half the cross term", lambda m1, m2, s1, s2, r: emax2(m1, m2, s1, s2, r / 2), "kept half of it"),
+    ],
+    "8.3": [
+        ("times (1 - gamma)", lambda g, c, s: g * c * s * (1 - g), "multiplied by (1 - gamma)"),
+        ("sigma missing", lambda g, c, s: g * c / (1 - g), "sigma is missing"),
+        ("divided twice", lambda g, c, s: g * c * s / (1 - g) ** 2, "twice"),
+    ],
+    "8.4": [
+        ("variance for std", lambda K, s: s * clipped_bias(K, s), "not the variance"),
+        ("half", lambda K, s: clipped_bias(K, s) / 2, "factor 2"),
+    ],
+}
+for _label, _more in MORE.items():
+    WRONG[_label][2].extend(_more)
+CASES = [(label, name, fn, keyword) for label, (_, _, wrongs) in WRONG.items() for name, fn, keyword in wrongs]
+
+CORRECT = [
+    ("5.1", lambda x, xi, th, s, dt, mu=0.0: np.exp(-th * dt) * x + (1 - np.exp(-th * dt)) * mu + s * np.sqrt(-np.expm1(-2 * th * dt) / (2 * th)) * xi),
+    ("5.2", lambda a, b: b * b / ((1 - a) * (1 + a))),
+    ("6.1", lambda r, te, tr, q, g: np.where(te == 1, r, r + g * q)),
+    ("6.3", lambda t, o, tau: jax.tree_util.tree_map(lambda a, b: a + tau * (b - a), t, o)),
+    ("7.1", lambda r, d, q1, q2, g: r + g * (1 - d) * np.where(q1 < q2, q1, q2)),
+    ("7.2", lambda a, e, c, lo, hi: np.minimum(np.maximum(a + np.minimum(np.maximum(e, -c), c), lo), hi)),
+    ("7.3", lambda n, d: list(range(d, n + 1, d))),
+    ("8.1", lambda A, B: np.array([min(a[i], b[i]) for a, b, i in zip(A, B, A.argmax(1))])),
+    ("8.3", lambda g, c, s: c * s * (1 / (1 - g) - 1)),
+]
+
+
+@pytest.mark.parametrize("label,fn", CORRECT, ids=[f"{c[0]}-{i}" for i, c in enumerate(CORRECT)])
+def test_a_correct_variant_passes_and_is_never_named(label, fn, capsys):
+    WRONG[label][0](fn)
+    assert capsys.readouterr().out.startswith(f"Exercise {label} passed")
+
+
 @pytest.mark.parametrize("label", list(WRONG))
 def test_master_solution_passes_its_check(label, capsys):
     check, right, _ = WRONG[label]
@@ -349,10 +460,11 @@ def test_typical_wrong_answer_fails_with_a_message_naming_the_mistake(label, nam
     assert keyword in message, f"{name}: the message does not name the mistake ({keyword!r}):\n{message}"
 
 
-def test_every_exercise_of_05_to_08_meets_at_least_three_wrong_answers():
+def test_every_exercise_of_05_to_08_meets_at_least_six_wrong_answers():
     counts = Counter(label for label, *_ in CASES)
+    counts["8.5"] = len(WRONG_85)
     print("\nwrong answers per exercise: " + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())))
-    assert set(counts) == set(WRONG) and min(counts.values()) >= 3, counts
+    assert set(counts) == set(WRONG) | {"8.5"} and min(counts.values()) >= 6, counts
 
 
 def test_an_unfinished_exercise_says_so():
@@ -405,7 +517,7 @@ WRONG_85 = [
     ("per-state array", lambda al, A, w, d: al * A**2 * d * np.mean(np.sum(w**2, axis=2), axis=1), "one entry per state"),
     ("no step size", lambda al, A, w, d: first_order(al, A, w, d) / al, "first order in alpha"),
     ("alpha squared", lambda al, A, w, d: al * first_order(al, A, w, d), "not second"),
-    ("hard-coded notebook number", lambda al, A, w, d: 0.0182, "Open Hint 1"),
+    ("hard-coded notebook number", lambda al, A, w, d: 0.0182, "No typical mistake matches"),
     ("squares the frequencies in place", lambda al, A, w, d: al * A**2 * d @ np.mean(np.sum(np.square(w, out=w), axis=2), axis=1), "in place"),
 ]
 

@@ -17,7 +17,7 @@ notebook                                   check module (``dpgcore.checks.``)
 =========================================  ============================================
 00-autodiff-and-gradient-checks            ``autodiff``
 01-dpg-theorem                             ``dpg``
-02-stochastic-to-deterministic             ``dpg``
+02-stochastic-to-deterministic             ``gaussian``
 03-off-policy-dpg                          ``dpg``
 04-lqr                                     ``linear_quadratic``
 05-exploration-noise                       ``exploration``
@@ -46,14 +46,12 @@ from dpgcore.checks.deep import (
     td_target,
 )
 from dpgcore.checks.updates import ddpg_update, td3_update
+from dpgcore.checks.gaussian import cubic_gap_constant, gaussian_expectation, gaussian_score
 from dpgcore.checks.dpg import (
     action_value_gradient,
     assemble_dpg,
     compatible_weights,
-    cubic_gap_constant,
     dropped_term,
-    gaussian_expectation,
-    gaussian_score,
     offpolicy_dpg,
     state_visitation,
     value_gradient,

@@ -174,7 +174,7 @@ def noisy_lqr_gradient(student_fn, prob=None, seed: int = 14) -> None:
             (2 * E @ (S + g * sigma / (1 - g) * S_bb), "The noise enters through its variance sigma^2, not sigma."),
             (2 * E @ (S + g * sigma**2 / (1 - g) * S_eye), "The noise enters the state through B: its covariance "
                                                            "there is not sigma^2 I."),
-            (lambda: 2 * E @ (S + g * sigma**2 / (1 - g) * moment(p.B.T @ p.B)), "You wrote B^T B for the noise's "
+            (lambda: 2 * E @ moment(p.Sigma0 + g * sigma**2 / (1 - g) * p.B.T @ p.B), "You wrote B^T B for the noise's "
              "covariance in the state: the noise enters through B, so it is B B^T (n x n)."),
             (2 * E @ (S + g * sigma**2 / (1 - g) ** 2 * S_bb), "The factor 1/(1 - gamma) enters once: the noise's moment "
                                                                "is propagated by the same Lyapunov equation."),
