@@ -1,4 +1,4 @@
-"""Course-wide settings read from the environment.
+"""Course-wide settings read from the environment: every ``DPGCORE_*`` variable is parsed here.
 
 ``DPGCORE_SCALE`` (default 1) multiplies the labs' budgets (steps, seeds), so a
 student with time to spare can run the full curves with the same notebook.
@@ -7,13 +7,22 @@ training runs go at once in fresh processes (``rl.train_many`` and the labs buil
 on it); ``1`` trains one run after another in the calling process. ``make course``
 sets it for each notebook it runs, so two notebooks at once do not start four
 trainers on two cores.
+``DPGCORE_COMPILE_CACHE`` (default ``$XDG_CACHE_HOME/dpg-course/jax``; ``off`` for none,
+or a directory) is where JAX's persistent compilation cache lives, and
+``DPGCORE_XLA_THREADS`` (default 1; ``all`` for one per CPU) how many compute threads
+XLA's CPU backend starts with: :func:`dpgcore.rl.setup` applies both, once per process.
 """
 
 import os
+from pathlib import Path
 
-__all__ = ["scale", "scaled", "workers", "workers_per_job", "WORKERS_VAR"]
+__all__ = ["scale", "scaled", "workers", "workers_per_job", "compile_cache_dir", "xla_threads", "WORKERS_VAR",
+           "COMPILE_CACHE_VAR", "XLA_THREADS_VAR"]
 
 WORKERS_VAR = "DPGCORE_WORKERS"
+COMPILE_CACHE_VAR = "DPGCORE_COMPILE_CACHE"
+XLA_THREADS_VAR = "DPGCORE_XLA_THREADS"
+_OFF = {"", "0", "off", "false", "no", "none"}
 
 
 def scale() -> float:
@@ -55,3 +64,30 @@ def workers() -> int:
         raise ValueError(f"{WORKERS_VAR} must be a positive integer (training runs at once), got {raw!r}; "
                          "unset it for one per CPU")
     return value
+
+
+def compile_cache_dir() -> Path | None:
+    """The directory ``DPGCORE_COMPILE_CACHE`` selects (unset: ``$XDG_CACHE_HOME/dpg-course/jax``, or
+    ``~/.cache/dpg-course/jax``), or None when it turns the cache off (``off``, ``0``, ``false``, ``no``, empty)."""
+    raw = os.environ.get(COMPILE_CACHE_VAR)
+    if raw is None:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        return Path(base) / "dpg-course" / "jax"
+    if raw.strip().lower() in _OFF:
+        return None
+    return Path(raw).expanduser()
+
+
+def xla_threads() -> int | None:
+    """The XLA CPU pool size ``DPGCORE_XLA_THREADS`` asks for (unset: 1), or None for JAX's own choice (``all``)."""
+    raw = os.environ.get(XLA_THREADS_VAR, "1").strip().lower()
+    if raw == "all":
+        return None
+    try:
+        n = int(raw)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(f"{XLA_THREADS_VAR} must be an integer >= 1 or 'all', got {os.environ[XLA_THREADS_VAR]!r}; "
+                         "unset it for one thread")
+    return n

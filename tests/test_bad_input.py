@@ -108,9 +108,9 @@ def test_a_failed_call_changes_nothing_the_caller_gave():
         (["train", "--steps", "100", "--seed", "-1"], "--seed must be an integer"),
         (["train", "--steps", "100", "--env", "Nope-v0"], "unknown environment 'Nope-v0'"),
         (["train", "--steps", "0"], "--steps must be an integer >= 1"),
-        (["train", "--algo", "d4pg", "--obs", "vae", "--steps", "10"], "drop --obs"),
+        (["train", "--algo", "d4pg", "--env", "Reacher-v5", "--obs", "vae", "--steps", "10"], "no return support known for 'Reacher-v5'"),
     ],
-    ids=["steps too many", "negative seed", "unknown env", "zero steps", "d4pg with pixels"],
+    ids=["steps too many", "negative seed", "unknown env", "zero steps", "d4pg without a support"],
 )
 def test_train_command_refuses_bad_input_with_one_line_and_exit_2(argv, named, capsys, tmp_path):
     from dpgcore.course import cli

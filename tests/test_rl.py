@@ -257,6 +257,29 @@ def test_compile_cache_changes_no_number_and_a_warm_run_compiles_nothing(tmp_pat
     assert any((tmp_path / "cache").iterdir())
 
 
+_SETUP = """
+import os, jax
+from jax._src import xla_bridge
+before = jax.config.jax_compilation_cache_dir
+from dpgcore import rl
+from dpgcore.rl import d4pg, measures, pixel_envs, sweep
+assert jax.config.jax_compilation_cache_dir == before, "importing rl set the compilation cache"
+assert not xla_bridge.backends_are_initialized(), "importing rl started JAX's backend"
+first = rl.setup()
+assert rl.setup() is first, "setup ran twice"
+assert jax.config.jax_compilation_cache_dir == str(first.compile_cache) != before
+print(first.xla_threads)
+"""
+
+
+def test_importing_rl_changes_nothing_global_and_setup_does_it_once(tmp_path):
+    env = {**os.environ, compile_cache.ENV_VAR: str(tmp_path / "cache"), xla_threads.ENV_VAR: "1"}
+    done = subprocess.run([sys.executable, "-c", _SETUP], capture_output=True, text=True, cwd=ROOT, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    several = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) > 1
+    assert done.stdout.split() == (["1"] if several else ["None"])  # the pool narrowed to one thread where there were more
+
+
 @pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="affinity masks are how JAX sizes its pool (Linux)")
 def test_one_pool_thread_changes_no_number():
     one, every = _run_in_fresh_process("off", threads="1"), _run_in_fresh_process("off", threads="all")

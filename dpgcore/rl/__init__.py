@@ -10,18 +10,15 @@ value estimates (``values``), what the labs measure and print (``measures``,
 modules turn JAX's x64 switch on (``dpgcore._float64``): parameters, buffers and
 observations are created as float32.
 
-Importing this package turns on JAX's persistent compilation cache (one setting,
-``DPGCORE_COMPILE_CACHE``: see :mod:`dpgcore.rl.compile_cache`), so every process
-that trains reuses what an earlier one compiled, and starts JAX's CPU backend with
-one compute thread (``DPGCORE_XLA_THREADS``: see :mod:`dpgcore.rl.xla_threads`).
+Importing this package changes no global state of JAX or of the process. ``rl.setup()``
+(:mod:`dpgcore.rl.runtime`), which a notebook's first cell, ``rl.train``, the sweep's
+workers and ``dpg-course train`` call, turns on JAX's persistent compilation cache
+(``DPGCORE_COMPILE_CACHE``), so every process that trains reuses what an earlier one
+compiled, and starts JAX's CPU backend with one compute thread (``DPGCORE_XLA_THREADS``).
 """
 
-from dpgcore import _float64  # noqa: F401  (the switch is global; rl stays float32 by explicit dtypes)
-from dpgcore.rl import compile_cache, xla_threads
-
-compile_cache.enable()
-xla_threads.limit()
-
+from dpgcore import _float64  # noqa: F401  (the theory's switch, global; rl stays float32 by explicit dtypes)
+from dpgcore.rl.runtime import setup
 from dpgcore.rl.agent import AgentConfig, AgentState, agent_init, ddpg_config, td3_config, update, update_many, with_student_code
 from dpgcore.rl.envs import SUPPORTED_ENVS, make_env
 from dpgcore.rl.learner import Learner
@@ -34,5 +31,5 @@ from dpgcore.rl import d4pg, nstep, per  # noqa: E402  (D4PG: rl.d4pg.d4pg_confi
 __all__ = [
     "AgentConfig", "AgentState", "agent_init", "ddpg_config", "td3_config", "update", "update_many", "with_student_code",
     "SUPPORTED_ENVS", "make_env", "Batch", "ReplayBuffer", "replay_add", "replay_init", "replay_sample", "Learner",
-    "TrainConfig", "TrainResult", "evaluate", "train", "train_many", "Run", "curve_band", "plot_learning_curves", "plot_value_error",
+    "TrainConfig", "TrainResult", "evaluate", "train", "train_many", "Run", "setup", "curve_band", "plot_learning_curves", "plot_value_error",
 ]

@@ -11,6 +11,7 @@ from pathlib import Path
 from dpgcore import _files, _validate
 from dpgcore.rl.agent import ddpg_config, td3_config
 from dpgcore.rl.loop import TrainConfig, train
+from dpgcore.rl.runtime import setup
 
 __all__ = ["train_command"]
 
@@ -21,28 +22,30 @@ def train_command(args) -> int:
     The output path is checked before training and the record written atomically, so a failed write never
     replaces an earlier record with a truncated one.
     """
+    setup()  # before anything computes: XLA's thread pool is made once per process (dpgcore.rl.runtime)
     _validate.seed(args.seed, "--seed")
     _validate.integer(args.steps, "--steps", 1)
-    obs = getattr(args, "obs", "state")
+    obs = args.obs
     out = _files.writable_file(
         Path(args.out or f"runs/{args.algo}-{args.env}{'' if obs == 'state' else '-' + obs}-{args.seed}.json"), "--out")
-    agent = td3_config() if args.algo == "td3" else ddpg_config()
-    if getattr(args, "actor_update", "dpg") == "mimic":  # the fourth switch (notebook 09)
-        agent = replace(agent, actor_update="mimic", mimic_eta=args.mimic_eta, mimic_steps=args.mimic_steps)
-    if args.env == "ConstrainedReacher-v5":  # the actor's projection layer onto the set the environment enforces
-        agent = replace(agent, action_set="reacher")
-    eval_every = getattr(args, "eval_every", None) or max(1, min(2_500, args.steps // 10))
-    config = TrainConfig(total_steps=args.steps, eval_every=eval_every, solve_threshold=getattr(args, "threshold", None),
-                         stop_at_threshold=bool(getattr(args, "stop_at_threshold", False)))
+    if args.algo == "d4pg":  # the same loop with D4PG's learner: categorical critic, n-step targets, prioritized replay
+        from dpgcore.rl.d4pg import d4pg_config
+
+        agent = d4pg_config(args.env)  # a ValueError for an environment without a known return support
+    else:
+        agent = td3_config() if args.algo == "td3" else ddpg_config()
+        if args.actor_update == "mimic":  # the fourth switch (notebook 09)
+            agent = replace(agent, actor_update="mimic", mimic_eta=args.mimic_eta, mimic_steps=args.mimic_steps)
+        if args.env == "ConstrainedReacher-v5":  # the actor's projection layer onto the set the environment enforces
+            agent = replace(agent, action_set="reacher")
+    eval_every = args.eval_every or max(1, min(2_500, args.steps // 10))
+    config = TrainConfig(total_steps=args.steps, eval_every=eval_every, solve_threshold=args.threshold,
+                         stop_at_threshold=bool(args.stop_at_threshold))
     obs_wrapper = None
     if obs != "state":  # pixels or their VAE encoding, plus the velocities (dpgcore.rl.pixel_envs)
         from dpgcore.rl.pixel_envs import make_observation_spec
 
         obs_wrapper = make_observation_spec(obs, seed=args.seed, env_id=args.env)
-    if args.algo == "d4pg":  # the same loop with D4PG's learner: categorical critic, n-step targets, prioritized replay
-        from dpgcore.rl.d4pg import d4pg_config
-
-        agent = d4pg_config(args.env)
     result = train(args.env, agent, config, seed=args.seed, algo=args.algo, obs_wrapper=obs_wrapper)
     rec = result.record
     for step, ret in zip(rec["steps"], rec["eval_returns"]):

@@ -2,9 +2,9 @@
 
 A TD3 run on InvertedPendulum-v5 spends seconds compiling its update; without a
 persistent cache every process pays again (each ``train_many`` worker, each
-notebook kernel, each test). Importing :mod:`dpgcore.rl` calls :func:`enable`,
-so the train command, ``train_many`` workers, notebooks, tests and ``make bench``
-share one cache.
+notebook kernel, each test). :func:`dpgcore.rl.setup` (which :func:`dpgcore.rl.train`
+calls first) calls :func:`enable`, so the train command, ``train_many`` workers,
+notebooks, tests and ``make bench`` share one cache; importing the package changes nothing.
 
 The one setting, the environment variable ``DPGCORE_COMPILE_CACHE``:
 
@@ -24,28 +24,23 @@ References:
 
 from __future__ import annotations
 
-import os
+import functools
 import threading
 from pathlib import Path
 
 import jax
 from jax import monitoring
 
-__all__ = ["ENV_VAR", "cache_dir", "enable", "compile_stats"]
+from dpgcore import settings
 
-ENV_VAR = "DPGCORE_COMPILE_CACHE"
-_OFF = {"", "0", "off", "false", "no", "none"}
+__all__ = ["ENV_VAR", "cache_dir", "enable", "listen", "compile_stats"]
+
+ENV_VAR = settings.COMPILE_CACHE_VAR
 
 
 def cache_dir() -> Path | None:
-    """The directory ``DPGCORE_COMPILE_CACHE`` selects, or None when it turns the cache off."""
-    raw = os.environ.get(ENV_VAR)
-    if raw is None:
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-        return Path(base) / "dpg-course" / "jax"
-    if raw.strip().lower() in _OFF:
-        return None
-    return Path(raw).expanduser()
+    """The directory ``DPGCORE_COMPILE_CACHE`` selects, or None when it turns the cache off (:func:`dpgcore.settings.compile_cache_dir`)."""
+    return settings.compile_cache_dir()
 
 
 def enable() -> Path | None:
@@ -93,12 +88,15 @@ def _on_event(event: str, **kwargs) -> None:
             _counts["n_cache_hits"] += 1
 
 
-monitoring.register_event_duration_secs_listener(_on_duration)
-monitoring.register_event_listener(_on_event)
+@functools.cache
+def listen() -> None:
+    """Start counting compilations (JAX's monitoring events); once per process, the first time it is called."""
+    monitoring.register_event_duration_secs_listener(_on_duration)
+    monitoring.register_event_listener(_on_event)
 
 
 def compile_stats() -> dict:
-    """Counts so far in this process: ``n_compilations`` (distinct programs prepared for XLA),
+    """Counts so far in this process, since :func:`listen` (:func:`dpgcore.rl.setup`): ``n_compilations`` (distinct programs prepared for XLA),
     ``n_cache_hits`` (how many of them were read from the persistent cache instead of compiled) and
     ``compile_seconds`` (tracing, lowering, and compiling or reading the cache).
     Subtract two snapshots to count what happened in between."""

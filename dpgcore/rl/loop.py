@@ -28,6 +28,7 @@ from dpgcore.rl.envs import SOLVED_AT, make_env, sim_state, sim_state_dim
 from dpgcore.rl.learner import Learner
 from dpgcore.rl.networks import actor_apply_numpy, host_params
 from dpgcore.rl.replay import ReplayBuffer, replay_add, replay_init
+from dpgcore.rl.runtime import setup
 from dpgcore.rl.values import value_estimates
 
 __all__ = ["TrainConfig", "TrainResult", "train", "evaluate", "EXPLORATION"]
@@ -199,6 +200,7 @@ def train(env_id: str, agent_config, config: TrainConfig = TrainConfig(), seed: 
       FloatingPointError: a loss became NaN or infinite (the message names the step and the loss).
     """
     start = time.perf_counter()
+    setup()  # once per process: the compilation cache and its counts, XLA's threads (dpgcore.rl.runtime)
     process_age = _process_age()
     compiled = compile_cache.compile_stats()
     if not callable(getattr(agent_config, "learner", None)):

@@ -28,23 +28,16 @@ import os
 
 import jax
 
+from dpgcore import settings
+
 __all__ = ["ENV_VAR", "requested_threads", "limit"]
 
-ENV_VAR = "DPGCORE_XLA_THREADS"
+ENV_VAR = settings.XLA_THREADS_VAR
 
 
 def requested_threads() -> int | None:
-    """The pool size ``DPGCORE_XLA_THREADS`` asks for, or None for JAX's own choice (``all``)."""
-    raw = os.environ.get(ENV_VAR, "1").strip().lower()
-    if raw == "all":
-        return None
-    try:
-        n = int(raw)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise ValueError(f"{ENV_VAR} must be an integer >= 1 or 'all', got {os.environ[ENV_VAR]!r}; unset it for one thread")
-    return n
+    """The pool size ``DPGCORE_XLA_THREADS`` asks for, or None for JAX's own choice (:func:`dpgcore.settings.xla_threads`)."""
+    return settings.xla_threads()
 
 
 def limit() -> int | None:
