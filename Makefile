@@ -25,11 +25,12 @@ site: $(STAMP)
 	$(BIN)/dpg-course site --out build/course
 
 # JOBS notebooks run side by side, so each trains its runs one after another (DPGCORE_WORKERS=1): no more
-# trainers than cores, and the same numbers (dpgcore/settings.py). The masters run once, graded as a
+# trainers than cores, and the same numbers (dpgcore/settings.py). --dist loadgroup keeps a module whose
+# fixture grades a class on one worker (xdist_group marks), so no fixture is built twice. The masters run once, graded as a
 # student's submission (tests/test_grading_masters.py), which also proves every cell of them runs.
 test: $(STAMP)
 	bash .ci/system-packages
-	DPGCORE_WORKERS=$${DPGCORE_WORKERS:-1} $(BIN)/python -m pytest -n $(JOBS) --nbmake --nbmake-timeout=300 --durations=30 -rfE tests
+	DPGCORE_WORKERS=$${DPGCORE_WORKERS:-1} $(BIN)/python -m pytest -n $(JOBS) --dist loadgroup --nbmake --nbmake-timeout=300 --durations=60 -rfE tests
 
 # the same suite on the newest release of every dependency (no lock), so a breaking release shows here first
 test-latest:

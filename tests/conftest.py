@@ -6,6 +6,12 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 MASTERS = ROOT / "course" / "masters"
 NOTEBOOKS = ROOT / "notebooks"
+# released notebooks graded as a submission in tests/test_grading_masters.py (one per room of dpgcore the
+# exercises are about: gradcheck, tabular, lqr, noise, rl, overestimation, searchmimic/constraints,
+# distributional, pixels); tests/test_notebooks.py runs the others
+RELEASED_GRADED = ["00-autodiff-and-gradient-checks", "01-dpg-theorem", "04-lqr", "05-exploration-noise",
+                   "06-ddpg-inverted-pendulum", "08-overestimation", "10-action-constraints", "11-distributional-critic",
+                   "13-learning-from-pixels"]
 
 # Notebooks executed by tests must not fight over the two cores with BLAS threads.
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")

@@ -24,6 +24,9 @@ from test_grading import MASTER, SOLUTION_01, _cell, _insert_after_imports, _mas
 DASK = Path(sys.executable).with_name("dask")
 TIMEOUT = 60  # seconds per cell, for a loaded machine
 
+# the module fixture (a graded class, a scheduler) is built once only if one pytest-xdist worker runs the module
+pytestmark = pytest.mark.xdist_group("cluster")
+
 
 def _start(command, log):
     return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)

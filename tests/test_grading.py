@@ -30,6 +30,9 @@ TIMEOUT = 40  # seconds per cell: generous for a loaded 2-core machine; notebook
 
 SOLUTION_01 = "def central_difference(f, x, h=1e-5):\n"  # every variant below redefines one exercise's cell
 
+# the module fixture (a graded class, a scheduler) is built once only if one pytest-xdist worker runs the module
+pytestmark = pytest.mark.xdist_group("graded-class")
+
 
 def _cell(nb, marker):
     return next(c for c in nb.cells if marker in c.source)

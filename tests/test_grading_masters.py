@@ -18,14 +18,10 @@ import pytest
 
 from dpgcore.course import cli, grading
 
-from conftest import MASTERS, NOTEBOOKS
+from conftest import MASTERS, NOTEBOOKS, RELEASED_GRADED
 
 MASTER_PATHS = sorted(MASTERS.glob("*.ipynb"))
-# one released notebook per room of dpgcore the exercises are about: gradcheck, tabular, lqr, noise, rl,
-# overestimation, searchmimic/constraints, distributional, pixels
-RELEASED = ["00-autodiff-and-gradient-checks", "01-dpg-theorem", "04-lqr", "05-exploration-noise",
-            "06-ddpg-inverted-pendulum", "08-overestimation", "10-action-constraints", "11-distributional-critic",
-            "13-learning-from-pixels"]
+RELEASED = RELEASED_GRADED  # one per room of the library (conftest)
 
 
 def _cell_errors(folder):
@@ -66,6 +62,7 @@ def monkeypatch_module():
         yield patch
 
 
+@pytest.mark.xdist_group("graded-masters")  # one worker grades them once (module fixture)
 def test_every_master_graded_as_a_submission_earns_every_point(masters_graded):
     rows = masters_graded["rows"]
     assert masters_graded["code"] == 0
@@ -79,12 +76,14 @@ def test_every_master_graded_as_a_submission_earns_every_point(masters_graded):
     assert not wrong, "\n".join(wrong)
 
 
+@pytest.mark.xdist_group("graded-masters")  # one worker grades them once (module fixture)
 def test_no_cell_of_a_graded_master_raises(masters_graded):
     # what running the masters under nbmake proved: every cell runs, not only the checks
     errors = _cell_errors(masters_graded["work"])
     assert not errors, errors
 
 
+@pytest.mark.xdist_group("graded-masters")  # one worker grades them once (module fixture)
 def test_the_grade_command_prints_a_full_line_per_master(masters_graded):
     table = masters_graded["printed"].splitlines()
     lines = [l for l in table if l.startswith("instructor ")]
@@ -108,6 +107,7 @@ def released_graded(tmp_path_factory, monkeypatch_module):
     return rows
 
 
+@pytest.mark.xdist_group("graded-released")  # the other worker, at the same time
 def test_released_notebooks_score_nothing_and_are_never_called_tampered(released_graded):
     rows = released_graded
     assert {r.notebook for r in rows} == {f"{s}.ipynb" for s in RELEASED}
@@ -115,3 +115,7 @@ def test_released_notebooks_score_nothing_and_are_never_called_tampered(released
     odd = [f"{r.notebook} {r.exercise}: {r.status} {r.message}" for r in rows if r.status != "failed"]
     assert not odd, "\n".join(odd)
     assert all(f"Exercise {r.exercise}" in r.message for r in rows)
+    # each check failed by its own assertion, not by an error that escaped it (a NameError, a crash): what
+    # tests/test_notebooks.py checks for the released notebooks not graded here
+    escaped = [f"{r.notebook} {r.exercise}: {r.message}" for r in rows if "the check stopped with" in r.message]
+    assert not escaped, "\n".join(escaped)

@@ -1,7 +1,8 @@
 """Every released notebook fails at its exercises, each check on its own.
 
 The masters themselves are graded as a student's submission (tests/test_grading_masters.py), which proves
-every cell runs and every check passes on the solutions.
+every cell runs and every check passes on the solutions; that test also grades the released notebooks of
+``RELEASED_GRADED`` (0 points, each check failing by its own assertion), so this one runs the others.
 """
 
 import nbformat
@@ -10,9 +11,9 @@ from nbclient import NotebookClient
 
 from dpgcore.course import release
 
-from conftest import NOTEBOOKS
+from conftest import NOTEBOOKS, RELEASED_GRADED
 
-STUDENT_NOTEBOOKS = sorted(NOTEBOOKS.glob("*.ipynb"))
+STUDENT_NOTEBOOKS = sorted(p for p in NOTEBOOKS.glob("*.ipynb") if p.stem not in RELEASED_GRADED)
 
 
 def _errors(nb):
