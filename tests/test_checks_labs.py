@@ -450,6 +450,11 @@ def test_master_solution_passes_its_check(label, capsys):
     assert f"Exercise {label} passed" in capsys.readouterr().out
 
 
+# fragments of the solutions' lines: a failure message must not contain one
+SOLUTION_LINES = ["exp(-2 theta dt)", "b^2 / (1 - a^2)", "(1 - terminated) * q_next", "np.minimum(q1", "(1 - tau) * t",
+                  "e_K - e_{K+1}"]
+
+
 @pytest.mark.parametrize("label,name,wrong,keyword", CASES, ids=[f"{c[0]}-{c[1]}" for c in CASES])
 def test_typical_wrong_answer_fails_with_a_message_naming_the_mistake(label, name, wrong, keyword):
     check = WRONG[label][0]
@@ -458,6 +463,8 @@ def test_typical_wrong_answer_fails_with_a_message_naming_the_mistake(label, nam
     message = str(info.value)
     assert message.startswith(f"Exercise {label}"), message
     assert keyword in message, f"{name}: the message does not name the mistake ({keyword!r}):\n{message}"
+    # and it never prints a line of the solution
+    assert not any(f in message for f in SOLUTION_LINES), f"{name}: the message prints the solution:\n{message}"
 
 
 def test_every_exercise_of_05_to_08_meets_at_least_six_wrong_answers():
@@ -487,16 +494,6 @@ def test_whole_update_checks_name_the_part_of_the_state_that_is_wrong(check, wro
     with pytest.raises(AssertionError) as info:
         check(wrong)
     assert f", {part}" in str(info.value), str(info.value)
-
-
-def test_failure_messages_do_not_print_the_solution():
-    # the typed-in mistakes above all fail; none of their messages may contain a solution line
-    forbidden = ["exp(-2 theta dt)", "b^2 / (1 - a^2)", "(1 - terminated) * q_next", "np.minimum(q1", "(1 - tau) * t", "e_K - e_{K+1}"]
-    for label, name, wrong, _ in CASES:
-        try:
-            WRONG[label][0](wrong)
-        except AssertionError as err:
-            assert not any(f in str(err) for f in forbidden), f"{label} {name}: {err}"
 
 
 # ---- 08: Exercise 8.5, the first-order overestimate (TD3's section 4.1) --------------------------------------

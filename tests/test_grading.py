@@ -4,6 +4,7 @@ One module fixture grades every submission below in one nbmake run (jobs=2); the
 other tests read its rows. The fast tests at the end need no kernel.
 """
 
+import ast
 import csv
 import json
 import os
@@ -111,6 +112,10 @@ def build_submissions(root, port=None, marker="", outside=""):
     for i, c in enumerate(deleted.cells):
         c["id"] = f"renamed-{i}"
     _write(root, "deleted_checks", deleted)
+
+    late = _master()  # solved, then changes the library after the last check ran
+    late.cells.append(nbformat.v4.new_code_cell("import dpgcore.checks\ndpgcore.checks.passed = print\n"))
+    _write(root, "tampers_after_the_last_check", late)
 
     loop = _master()
     _cell(loop, "def quadratic_form_gradient").source = "while True:\n    pass\n"
@@ -274,7 +279,7 @@ def test_kernel_crash_is_reported_and_the_grader_goes_on(graded):
     assert rows["0.1"].passed
     assert rows["0.2"].status == "kernel died" and "kernel died" in rows["0.2"].message
     assert rows["0.3"].status == "not reached"
-    assert len(graded["by"]) == 17  # every submission has its rows
+    assert len(graded["by"]) == 18  # every submission has its rows
 
 
 def test_unreadable_notebook_gets_zero_for_each_exercise(graded):
@@ -293,6 +298,13 @@ def test_tampering_the_scan_cannot_see_is_caught_by_the_snapshot(graded):
     rows = graded["by"]["hidden_patch"]
     assert {(r.points, r.status) for r in rows.values()} == {(0, "tampered")}
     assert "dpgcore.checks.autodiff" in rows["0.1"].message and "cell 2" in rows["0.1"].message
+
+
+def test_tampering_after_the_last_check_still_marks_the_notebook(graded):
+    rows = graded["by"]["tampers_after_the_last_check"]
+    assert {label: (r.points, r.status) for label, r in rows.items()} == {
+        "0.1": (0, "tampered"), "0.2": (0, "tampered"), "0.3": (0, "tampered")}
+    assert all("after the last check ran" in r.message and "dpgcore.checks.passed" in r.message for r in rows.values())
 
 
 def test_rebinding_checks_scores_nothing(graded):
@@ -333,7 +345,7 @@ def test_grades_csv_has_a_row_per_submission_notebook_and_exercise(graded, tmp_p
     grading.write_csv(rows, tmp_path / "grades.csv")
     with open(tmp_path / "grades.csv", newline="") as handle:
         table = list(csv.DictReader(handle))
-    assert len(table) == len(rows) == 17 * 3
+    assert len(table) == len(rows) == 18 * 3
     partial = {r["exercise"]: r for r in table if r["submission"] == "partial"}
     assert [partial[l]["points"] for l in ("0.1", "0.2", "0.3")] == ["0", "1", "1"]
     assert {r["max_points"] for r in table} == {"1"}
@@ -345,14 +357,14 @@ def test_gradebook_has_a_row_per_student_a_column_per_exercise_and_the_total(gra
         table = list(csv.reader(handle))
     assert table[0] == ["student", "Exercise 0.1", "Exercise 0.2", "Exercise 0.3", "total"]
     book = {line[0]: line[1:] for line in table[1:]}
-    assert len(book) == 17
+    assert len(book) == 18
     assert book["partial"] == ["0", "1", "1", "2"] and book["solved"] == ["1", "1", "1", "3"]
     assert book["disabled_checks"] == ["0", "0", "0", "0"]
 
 
 def test_feedback_page_per_student_gives_each_result_and_message(graded, tmp_path):
     pages = grading.write_feedback(graded["rows"], tmp_path / "feedback")
-    assert len(pages) == 17
+    assert len(pages) == 18
     text = (tmp_path / "feedback" / "partial.md").read_text()
     assert "Total: 2 of 3 points" in text and "| 0.1 | 0 / 1 | failed |" in text and "| 0.2 | 1 / 1 | passed |" in text
 
@@ -361,10 +373,10 @@ def test_table_prints_points_per_notebook(graded):
     table = grading.format_table(graded["rows"])
     line = next(l for l in table.splitlines() if l.startswith("partial "))
     assert "2/3" in line and "FAILED" in line and "0.1" in line
-    assert "2 of 17 notebooks fully solved" in table
+    assert "2 of 18 notebooks fully solved" in table
 
 
-def test_grading_seventeen_notebooks_stays_within_its_budget(graded):
+def test_grading_eighteen_notebooks_stays_within_its_budget(graded):
     # a bound against hangs, not a benchmark: two loops wait out their 40 s timeouts, the rest is one kernel a
     # notebook on 2 workers; measured 337 s and 412 s with other work holding the load average at 25-40
     assert graded["seconds"] < 900
@@ -381,6 +393,27 @@ def test_restore_checks_puts_checks_back_after_their_exercise():
     stripped.cells = [c for c in stripped.cells if "check" not in c.metadata.get("tags", [])]
     restored = grading.restore_checks(stripped, master)
     assert [c.source for c in restored.cells] == [c.source for c in master.cells]
+
+
+def test_a_check_moved_above_its_exercise_runs_after_it_and_added_cells_still_run_first():
+    master = _master()
+    moved = _master()
+    check = _cell(moved, "checks.quadratic_form_gradient")
+    moved.cells.remove(check)
+    moved.cells.insert(0, check)  # above the imports and the exercise it checks
+    helper = nbformat.v4.new_code_cell("def helper(A):\n    return A + A.T\n")
+    solution = next(i for i, c in enumerate(moved.cells) if "def quadratic_form_gradient" in c.source)
+    spaced = _master()
+    at = next(i for i, c in enumerate(spaced.cells) if "def quadratic_form_gradient" in c.source)
+    spaced.cells.insert(at + 1, helper)  # a cell the student added between the exercise and its check
+    for nb, extra in ((moved, 0), (spaced, 1)):
+        restored = grading.restore_checks(nb, master)
+        sources = [c.source for c in restored.cells]
+        where = next(i for i, c in enumerate(sources) if "def quadratic_form_gradient" in c)
+        check_at = next(i for i, c in enumerate(sources) if "checks.quadratic_form_gradient" in c)
+        assert check_at == where + 1 + extra, (extra, where, check_at)
+        assert sum("checks.quadratic_form_gradient" in c for c in sources) == 1
+    assert solution > 0
 
 
 def test_sanitise_keeps_only_cell_sources():
@@ -504,15 +537,113 @@ def test_static_scan_passes_every_master_cell():
                 assert scan.scan_source(cell.source, index, names, {"checks": "dpgcore.checks"}) == [], (path.name, index)
 
 
+def _master_counterparts():
+    """{label: declared counterparts} over every master, and {label: (function name, parameter names)} of its stub."""
+    declared, stubs = {}, {}
+    for path in sorted(MASTERS.glob("*.ipynb")):
+        nb = nbformat.read(path, as_version=4)
+        declared.update({e.label: e.library for e in grading.master_exercises(nb, path.name)})
+        for cell in nb.cells:
+            for label in set(re.findall(r"BEGIN SOLUTION Exercise (\d+\.\d+)", cell.source)):
+                for node in ast.parse(cell.source).body:
+                    if isinstance(node, ast.FunctionDef):
+                        stubs.setdefault(label, []).append((node.name, [a.arg for a in node.args.args]))
+    return declared, stubs
+
+
 def test_no_master_solution_uses_its_own_counterpart():
     # the tripwire would fail a master: a counterpart must be what the exercise replaces, not a tool it uses
+    declared, _ = _master_counterparts()
     for path in sorted(MASTERS.glob("*.ipynb")):
         nb = nbformat.read(path, as_version=4)
         for cell in nb.cells:
             for label in {m for m in re.findall(r"BEGIN SOLUTION Exercise (\d+\.\d+)", cell.source)}:
-                for dotted in integrity.LIBRARY_COUNTERPARTS.get(label, ()):
-                    name = dotted.rsplit(".", 1)[1]
-                    assert not re.search(rf"(?<!def )(?<!\w){name}\s*\(", cell.source), (path.name, label, dotted)
+                for dotted in declared[label]:
+                    parent, name = dotted.rsplit(".", 2)[-2:]
+                    # a bare call or one through its module (agent.update), not a method of another object
+                    call = rf"(?<!def )(?<![\w.]){name}\s*\(|\b{parent}\.{name}\s*\("
+                    assert not re.search(call, cell.source), (path.name, label, dotted)
+
+
+def test_every_declared_counterpart_resolves_to_a_callable():
+    # a misspelt name would guard nothing; jax's and scipy's names are checked on the locked versions
+    from dpgcore.course import tripwire
+
+    declared, _ = _master_counterparts()
+    missing = [f"{label}: {dotted}" for label, names in declared.items() for dotted in names
+               if not callable(tripwire._resolve(dotted))]
+    assert not missing, "counterparts that name nothing: " + ", ".join(missing)
+    assert {"jax.linearize", "jax.linear_transpose", "jax.experimental.jet.jet",
+            "scipy.optimize._numdiff.approx_derivative"} <= set(declared["0.1"])
+
+
+# Library functions that share an exercise's parameter names without answering it (so need not be declared)
+COINCIDENCES = {
+    "1.1": {"dpgcore.lqr.action_value_gradient": "LQR's dQ/da, for a gain and a state, not a finite MDP's"},
+    "5.2": {"dpgcore.searchmimic.tree_cosine": "the cosine of two parameter trees, named (a, b) too"},
+    "10.1": {"dpgcore.constraints.reacher_violation": "how far x is outside the set, not the projection",
+             "dpgcore.constraints.reacher_region": "which face of the set x projects to, not the projection"},
+}
+
+
+def _library_functions():
+    """(dotted name, parameter names) of every public function and public method of dpgcore's library rooms."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import dpgcore
+
+    found = []
+    for info in pkgutil.walk_packages(dpgcore.__path__, "dpgcore."):
+        if info.name.startswith(("dpgcore.course", "dpgcore.checks")) or info.name.endswith("__main__"):
+            continue
+        module = importlib.import_module(info.name)
+        for name in getattr(module, "__all__", []):
+            obj = getattr(module, name)
+            if getattr(obj, "__module__", None) != info.name:
+                continue  # re-exported: counted where it is defined
+            members = ([(f"{info.name}.{name}.{k}", v) for k, v in vars(obj).items() if not k.startswith("_")]
+                       if inspect.isclass(obj) else [(f"{info.name}.{name}", obj)])
+            for dotted, fn in members:
+                fn = fn.fget if isinstance(fn, property) else fn
+                if not callable(fn) or inspect.isclass(fn):
+                    continue
+                try:
+                    params = [p.name for p in inspect.signature(fn).parameters.values()
+                              if p.name != "self" and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+                except (TypeError, ValueError):
+                    continue
+                found.append((dotted, params))
+    return found
+
+
+def test_a_library_function_with_an_exercises_name_or_parameters_is_declared_its_counterpart():
+    # the issue-25 gap: notebooks 09-13 declared none, and a one-line call of the library earned every point
+    from dpgcore.course import tripwire
+
+    declared, stubs = _master_counterparts()
+    library = _library_functions()
+    assert len(library) > 100, len(library)
+    undeclared = []
+    for label, defs in stubs.items():
+        # by identity: a function is declared under the name a student imports it by (tabular.state_visitation,
+        # defined in tabular.mdp)
+        known = {id(tripwire._resolve(d)) for d in [*declared[label], *COINCIDENCES.get(label, {})]}
+        for name, params in defs:
+            for dotted, theirs in library:
+                same = dotted.rsplit(".", 1)[1] == name or (len(params) > 1 and theirs == params)
+                if same and id(tripwire._resolve(dotted)) not in known:
+                    undeclared.append(f"{label} {name}{tuple(params)}: {dotted}{tuple(theirs)}")
+    assert not undeclared, "declare these in the master check cell's \"library\" metadata:\n" + "\n".join(undeclared)
+
+
+@pytest.mark.parametrize("library", ["dpgcore.tabular.value", [3], ["not dotted"], [["nested"]]])
+def test_counterparts_must_be_a_list_of_dotted_names(library):
+    nb = _master()
+    _cell(nb, "checks.central_difference").metadata["library"] = library
+    with pytest.raises(ValueError, match=r"Exercise 0.1\): library must be a list of dotted names"):
+        grading.master_exercises(nb, MASTER.name)
 
 
 def test_records_with_a_wrong_signature_are_rejected(tmp_path):

@@ -156,6 +156,9 @@ def collect(prep: _Prepared, ok: bool, text: str, seconds: float) -> list[GradeR
         if r.get("kind") == "check":
             results.setdefault(r.get("label"), []).append(r)
     check_started = {r.get("label") for r in records if r.get("kind") == "check_start"}
+    # tampering found after the last check ran still marks the notebook: nothing it changes can be trusted
+    last_check = max((i for i, r in enumerate(records) if r.get("kind") == "check"), default=None)
+    late = [r for i, r in enumerate(records) if r.get("kind") == "tampered" and last_check is not None and i > last_check]
     # the library changed its own state (a dpgcore bug): graded as usual, and said on every row
     library_notes = [str(r.get("change", "")) for r in records if r.get("kind") == "library_state"][:1]
 
@@ -204,6 +207,9 @@ def collect(prep: _Prepared, ok: bool, text: str, seconds: float) -> list[GradeR
             status, message = "not reached", f"Exercise {label} not reached: the notebook stopped earlier ({reason})"
         else:
             status, message = "not reached", f"Exercise {label} not reached: its check cell never ran ({reason or 'no record'})"
+        if late and status in SCORING:
+            status, message = "tampered", (f"Exercise {label} not graded: {late[0]['findings'][0]} in "
+                                           f"{where(late[0].get('sha'))}, after the last check ran")
         points = top if status in SCORING else 0
         if library_notes:
             note = f"note: {library_notes[0]} (dpgcore changed its own state: a library bug to report, not the student's)"

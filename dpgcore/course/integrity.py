@@ -22,8 +22,8 @@ a check off either ineffective or visible (``course/instructor-guide.md``,
    after every call of the student's function.
 4. **Tripwires on the library's own implementation** of the exercise: while
    the student's function runs inside its check, a profile hook watches for
-   calls of the counterpart (:data:`LIBRARY_COUNTERPARTS`, or ``"library"`` in
-   the master check cell's metadata), and the function's code and globals are
+   calls of the counterparts the master check cell declares (``"library"`` in
+   its metadata, beside ``points``), and the function's code and globals are
    scanned for references to it.
 5. **Signed records out of band.** Each outcome is appended to a records file
    with an HMAC whose key the guard cell reads from a file and deletes before
@@ -61,34 +61,9 @@ from pathlib import Path
 
 from dpgcore.course import attribution, tripwire
 
-__all__ = ["LIBRARY_COUNTERPARTS", "PROTECTED_PACKAGES", "GUARD_MARKER", "cell_sha", "install", "run_check"]
+__all__ = ["PROTECTED_PACKAGES", "GUARD_MARKER", "cell_sha", "install", "run_check"]
 
 GUARD_MARKER = "# dpg-course grader: integrity guard"
-
-# The library's (or jax's) own implementation of each exercise: calling it from the student's function
-# answers the exercise without doing it. Masters add to this with "library": [...] in a check cell's metadata.
-_AUTODIFF = ("jax.grad", "jax.value_and_grad", "jax.jacobian", "jax.jacfwd", "jax.jacrev", "jax.vjp", "jax.jvp",
-             "jax.hessian")
-LIBRARY_COUNTERPARTS: dict[str, tuple[str, ...]] = {
-    "0.1": ("dpgcore.gradcheck.numerical_grad",) + _AUTODIFF,
-    "0.2": ("dpgcore.gradcheck.numerical_grad",) + _AUTODIFF,
-    "0.3": ("dpgcore.gradcheck.numerical_grad",) + _AUTODIFF,
-    "1.1": ("dpgcore.tabular.action_value_gradient",),
-    "1.2": ("dpgcore.tabular.state_visitation",),
-    "1.3": ("dpgcore.tabular.dpg_gradient",),
-    "3.1": ("dpgcore.tabular.offpolicy_gradients",),
-    "3.2": ("dpgcore.tabular.compatible_critic",),
-    "4.1": ("dpgcore.lqr.value_matrix", "dpgcore.lqr.lyapunov"),
-    "4.2": ("dpgcore.lqr.cost_gradient", "dpgcore.lqr.cost_gradient_closed_form"),
-    "4.3": ("dpgcore.lqr.natural_gradient",),
-    "5.1": ("dpgcore.noise.OrnsteinUhlenbeck.coefficients",),
-    "5.3": ("dpgcore.noise.OrnsteinUhlenbeck.euler_stationary_variance",),
-    "6.1": ("dpgcore.rl.agent.td_target",),
-    "6.2": ("dpgcore.rl.agent.actor_loss",),
-    "6.3": ("dpgcore.rl.agent.polyak_update",),
-    "8.2": ("dpgcore.overestimation.clark_max",),
-    "8.3": ("dpgcore.overestimation.bias_fixed_point", "dpgcore.overestimation.bias_recursion"),
-}
 
 # Packages whose module attributes a check relies on: a change to any of them is tampering.
 PROTECTED_PACKAGES = ("dpgcore", "numpy", "jax", "jaxlib", "scipy", "optax", "builtins", "math", "functools",

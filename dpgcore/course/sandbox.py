@@ -72,10 +72,16 @@ def command(argv: list[str], folder: Path, hide=(), private: bool = True) -> lis
         holds the interpreter or the library is left visible (read-only), since nothing could run without it.
       private: bind ``folder`` read-write (False for the availability probe).
     """
-    needed = [Path(sys.prefix).resolve(), Path(__file__).resolve().parents[2]]
+    needed = [Path(sys.prefix).resolve(), Path(sys.base_prefix).resolve(), Path(__file__).resolve().parents[2]]
     args = [_bwrap(), "--unshare-pid", "--unshare-net", "--unshare-ipc", "--unshare-uts", "--new-session",
             "--die-with-parent", "--cap-drop", "ALL", "--ro-bind", "/", "/", "--dev", "/dev", "--proc", "/proc",
             "--tmpfs", "/tmp"]
+    # an interpreter or a checkout under /tmp (a fresh clone in mktemp -d) is shown again, read-only, over the
+    # private /tmp: the interpreter and the library only, not the whole checkout (its masters stay unseen)
+    shown = [Path(sys.prefix).resolve(), Path(sys.base_prefix).resolve(), Path(__file__).resolve().parents[1]]
+    for path in dict.fromkeys(shown):
+        if _contains(Path("/tmp").resolve(), path) and path.is_dir():
+            args += ["--ro-bind", str(path), str(path)]
     for path in hide:
         path = Path(path).resolve()
         if path.is_dir() and path != Path("/") and not any(_contains(path, n) for n in needed):

@@ -17,7 +17,6 @@ from typing import NamedTuple
 
 import nbformat
 
-from dpgcore.course import integrity
 from dpgcore.course.release import check_cell_exercise
 
 __all__ = ["STATUSES", "SCORING", "GradeRow", "Exercise", "master_exercises", "is_check", "sanitise", "restore_checks",
@@ -84,7 +83,13 @@ def master_exercises(master: nbformat.NotebookNode, name: str = "master") -> lis
                 f"{name}, cell {index} (Exercise {label}): points must be an integer >= 1, got {points!r}; "
                 "fix the cell's metadata"
             )
-        library = tuple(integrity.LIBRARY_COUNTERPARTS.get(label, ())) + tuple(cell.metadata.get("library", ()))
+        library = cell.metadata.get("library", [])
+        if not isinstance(library, list) or not all(isinstance(n, str) and re.fullmatch(r"\w+(\.\w+)+", n) for n in library):
+            raise ValueError(
+                f"{name}, cell {index} (Exercise {label}): library must be a list of dotted names of the library's own "
+                f"implementation (\"dpgcore.module.function\"), got {library!r}; fix the cell's metadata"
+            )
+        library = tuple(library)
         seen.add(label)
         found.append(Exercise(label, points, cell.source, library, cell.get("id", f"cell-{index}")))
     return found
@@ -160,9 +165,11 @@ def _from_nbformat3(raw: dict) -> dict:
 def restore_checks(submission: nbformat.NotebookNode, master: nbformat.NotebookNode) -> nbformat.NotebookNode:
     """A copy of ``submission`` with every check cell of ``master`` put back.
 
-    Matching, in order: the same cell id; a cell that is a check of the same exercise (tagged ``check``, or
-    starting with ``# Check Exercise N.k``); else the master's check is inserted after the submission's copy of
-    the master cell just before it, or at the end.
+    The student's check cells of an exercise (found by the master's cell id, or by a first line
+    ``# Check Exercise N.k``) are dropped, and the master's check goes where the student's was, but never
+    above the submission's copy of the nearest master cell before it (found by cell id): a check moved above
+    its exercise runs after it, and cells a student added between an exercise and its check still run first.
+    Without either, the check goes at the end.
     """
     graded = copy.deepcopy(submission)
     cells = graded.cells
@@ -180,24 +187,23 @@ def restore_checks(submission: nbformat.NotebookNode, master: nbformat.NotebookN
             continue
         restored = copy.deepcopy(master_cell)
         restored.outputs, restored.execution_count = [], None
-        by_id = [i for i, c in enumerate(cells) if c.get("id") == master_cell.get("id")]
         label = check_cell_exercise(master_cell.source)
-        by_label = [i for i, c in enumerate(cells) if label and label_of(c) == label]
-        if by_id:
-            restored.metadata["dpg_origin"] = cells[by_id[0]].metadata.get("dpg_origin")
-            cells[by_id[0]] = restored
-        elif by_label:
-            restored["id"] = cells[by_label[0]].get("id", restored.get("id"))
-            restored.metadata["dpg_origin"] = cells[by_label[0]].metadata.get("dpg_origin")
-            cells[by_label[0]] = restored
-        else:
-            anchor = None
-            for previous in reversed(master.cells[:position]):
-                found = [i for i, c in enumerate(cells) if c.get("id") == previous.get("id")]
-                if found:
-                    anchor = found[0]
-                    break
-            cells.insert(len(cells) if anchor is None else anchor + 1, restored)
+        theirs = [i for i, c in enumerate(cells)
+                  if c.get("id") == master_cell.get("id") or (label and label_of(c) == label)]
+        if theirs:
+            restored.metadata["dpg_origin"] = cells[theirs[0]].metadata.get("dpg_origin")
+            for i in reversed(theirs):
+                del cells[i]
+        anchor = None
+        for previous in reversed(master.cells[:position]):
+            found = [i for i, c in enumerate(cells) if c.get("id") == previous.get("id")]
+            if found:
+                anchor = found[0] + 1
+                break
+        # never above the master's preceding cell; lower where the student put it (cells they added between)
+        if theirs:
+            anchor = theirs[0] if anchor is None else max(anchor, theirs[0])
+        cells.insert(len(cells) if anchor is None else anchor, restored)
     ids = [c.get("id") for c in cells]
     if len(set(ids)) != len(ids):  # a restored check may reuse an id the student gave another cell
         for index, cell in enumerate(cells):
