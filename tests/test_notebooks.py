@@ -38,7 +38,7 @@ def test_released_notebook_fails_at_its_exercises_and_every_check_fails(path, mo
     errors = _errors(nb)
     assert errors, f"{path.name}: the unsolved notebook ran without an error"
     first_cell, first = errors[0]
-    assert first["ename"] in ("NotImplementedError", "AssertionError") and "Exercise" in first["evalue"], (
+    assert first["ename"] in ("NotImplementedError", "CheckFailed") and "Exercise" in first["evalue"], (
         f"{path.name}: the first error is {first['ename']}: {first['evalue']} in cell {first_cell.id}, not at an exercise"
     )
     failed_checks = {c.id: out for c, out in errors if "check" in c.metadata.get("tags", [])}
@@ -48,6 +48,6 @@ def test_released_notebook_fails_at_its_exercises_and_every_check_fails(path, mo
         label = release.check_cell_exercise(cell.source)
         assert cell.id in failed_checks, f"{path.name}: the check of Exercise {label} passed on the unsolved notebook"
         out = failed_checks[cell.id]
-        assert out["ename"] == "AssertionError" and f"Exercise {label}" in out["evalue"], (
+        assert out["ename"] == "CheckFailed" and f"Exercise {label}" in out["evalue"], (
             f"{path.name}: the check of Exercise {label} failed with {out['ename']}: {out['evalue']}"
         )

@@ -8,9 +8,10 @@ of every notebook runs, the labs' training sections too (a section that uses
 another's runs must train its own when they are missing), at
 ``DPGCORE_SCALE=0.1``.
 
-A second test runs the released notebooks 00-04 the same way and checks
-that a failing check shows one short message: no traceback into
-``dpgcore/checks``.
+A second test runs each released notebook's first section with a check the
+same way, under ``%xmode Verbose`` (the most a student can ask IPython to
+show), and checks that a failing check shows one short message: no frame and
+no source line of the check, whose code holds the reference.
 """
 
 from __future__ import annotations
@@ -56,10 +57,10 @@ def _cases():
     return cases
 
 
-def _run_alone(path, cells, allow_errors=False):
+def _run_alone(path, cells, allow_errors=False, before=()):
     nb = nbformat.read(path, as_version=4)
     alone = nbformat.v4.new_notebook(metadata=nb.metadata)
-    alone.cells = [_first_code(nb)] + cells
+    alone.cells = [_first_code(nb)] + [nbformat.v4.new_code_cell(source) for source in before] + cells
     NotebookClient(alone, timeout=600, kernel_name="python3", allow_errors=allow_errors,
                    resources={"metadata": {"path": str(path.parent)}}).execute()
     return alone
@@ -74,7 +75,7 @@ def test_section_runs_alone_after_the_imports_cell(path, index, monkeypatch):
     _run_alone(path, cells)
 
 
-RELEASED = sorted(p for p in NOTEBOOKS.glob("*.ipynb") if p.name[:2] in {"00", "01", "02", "03", "04"})
+RELEASED = sorted(NOTEBOOKS.glob("*.ipynb"))
 
 
 @pytest.mark.parametrize("path", RELEASED, ids=lambda p: p.name[:2])
@@ -82,12 +83,12 @@ def test_failing_check_shows_one_message_without_traceback(path, monkeypatch):
     monkeypatch.setenv("DPGCORE_SCALE", "0.1")
     nb = nbformat.read(path, as_version=4)
     title, cells = next((t, cs) for t, cs in sections(nb) if any("check" in c.metadata.get("tags", []) for c in cs))
-    ran = _run_alone(path, cells, allow_errors=True)
+    ran = _run_alone(path, cells, allow_errors=True, before=["%xmode Verbose"])
     outputs = [out for c in ran.cells if "check" in c.metadata.get("tags", []) for out in c.get("outputs", [])
                if out.get("output_type") == "error"]
     assert outputs, f"{path.name}: no check failed in section '{title}'"
     for out in outputs:
         shown = ANSI.sub("", "\n".join(out["traceback"]))
-        assert "dpgcore/checks" not in shown and "site-packages" not in shown, shown
+        assert "dpgcore" not in shown and "site-packages" not in shown and "File " not in shown, shown
         assert len(shown.strip().splitlines()) <= 3, f"{path.name}: the failure shows more than the message:\n{shown}"
-        assert out["ename"] == "AssertionError" and "Exercise" in out["evalue"], out["evalue"]
+        assert out["ename"] == "CheckFailed" and shown.startswith("CheckFailed: Exercise"), shown

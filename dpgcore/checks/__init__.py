@@ -1,7 +1,7 @@
 """Exercise checks: one function per exercise, in the style of Gymnasium's ``check_env``.
 
 Each check calls the student's function on the notebook's problem and on fresh
-random inputs, prints one line when it is right, and raises ``AssertionError``
+random inputs, prints one line when it is right, and raises ``CheckFailed`` (an ``AssertionError``)
 naming the exercise, the quantity, the worst element and the likeliest cause
 when it is not. Every check is built the same way (:mod:`dpgcore.checks._base`):
 it computes its reference, runs the student's function through

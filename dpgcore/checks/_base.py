@@ -6,8 +6,9 @@ copies of the inputs (:func:`call_on_copies`), compares what comes back
 ``AssertionError`` with a message a student can act on: the exercise, the
 quantity, where it is wrong, by how much, and the mistake it recognises
 (:func:`diagnose` picks it from a list of typical wrong answers). The
-message never carries a traceback into this package: errors are raised
-``from None`` and the notebooks switch IPython to ``%xmode Minimal``.
+failure is a :class:`CheckFailed` (an ``AssertionError``), which IPython shows
+as its message alone, whatever ``%xmode`` is set: no line of this package's
+source (a check's reference formula) reaches the student's screen.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 from dpgcore.gradcheck import relative_error
 
 __all__ = [
+    "CheckFailed",
     "call",
     "call_on_copies",
     "compare",
@@ -40,9 +42,21 @@ RELATIVE_ERROR = ("Relative error: |yours - expected| / max(|yours|, |expected|,
 SEE_HINTS = "No typical mistake matches; open the hints under the exercise and re-derive the step they point to."
 
 
+class CheckFailed(AssertionError):
+    """A check's verdict on a wrong answer: an ``AssertionError`` shown as its one message.
+
+    IPython renders an exception with ``_render_traceback_`` through that method in every ``%xmode``
+    (Minimal, Context, Verbose), so a failing check prints one line and never the frames of the check,
+    whose source holds the reference and the typical mistakes' formulas.
+    """
+
+    def _render_traceback_(self) -> list[str]:
+        return [f"\x1b[0;31m{type(self).__name__}\x1b[0m: {' '.join(str(self).split())}"]
+
+
 def fail(label: str, message: str) -> None:
-    """Raise the check's AssertionError, prefixed with the exercise label (no traceback chained)."""
-    raise AssertionError(f"Exercise {label} {message}") from None
+    """Raise the check's :class:`CheckFailed`, prefixed with the exercise label (no traceback chained)."""
+    raise CheckFailed(f"Exercise {label} {message}") from None
 
 
 def _translate(err: Exception) -> str | None:
@@ -109,7 +123,7 @@ def call(label: str, fn: Callable, *args, explain: Callable[[Exception], str | N
         if fix is None:
             fix = f"your function raised {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
         message = f"Exercise {label}: {fix}{where}"
-    raise AssertionError(message) from None
+    raise CheckFailed(message) from None
 
 
 def _leaves(tree) -> list:
