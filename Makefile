@@ -10,7 +10,7 @@ JOBS   ?= 2
 SUBMISSIONS ?= submissions
 PIP    := $(BIN)/python -m pip install --quiet --disable-pip-version-check
 
-.PHONY: course site test test-latest lock lab release grade bench clean
+.PHONY: course site test test-latest lock lab check release grade bench clean
 
 $(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -43,8 +43,14 @@ lock: $(STAMP)
 	$(BIN)/uv pip compile pyproject.toml --python-version 3.11 --quiet --upgrade --custom-compile-command "make lock" -o $(LOCK)
 
 # As root (containers, cloud notebooks) JupyterLab refuses to start without --allow-root.
+# The student's copies live in workspace/ (git-ignored): a course update lands beside them, never over them.
 lab: $(STAMP)
-	$(BIN)/jupyter lab notebooks $$([ "$$(id -u)" = 0 ] && echo --allow-root)
+	$(BIN)/dpg-course workspace
+	$(BIN)/jupyter lab workspace $$([ "$$(id -u)" = 0 ] && echo --allow-root)
+
+# "k of n exercises pass" for each of your notebooks (NB=path/to/one.ipynb for one)
+check: $(STAMP)
+	$(BIN)/dpg-course check $(or $(NB),$(if $(wildcard workspace/*.ipynb),workspace,notebooks))
 
 release: $(STAMP)
 	$(BIN)/dpg-course release

@@ -83,6 +83,25 @@ def test_no_cell_of_a_graded_master_raises(masters_graded):
     assert not errors, errors
 
 
+def summary_line(nb) -> str:
+    """The totals line the notebook's last cell (``checks.summary``) printed."""
+    cell = next(c for c in nb.cells if c.cell_type == "code" and "checks.summary([" in c.source)
+    return "".join(o.get("text", "") for o in cell.get("outputs", []) if o.get("output_type") == "stream").strip().splitlines()[-1]
+
+
+@pytest.mark.xdist_group("graded-masters")  # one worker grades them once (module fixture)
+def test_each_graded_master_summary_cell_counts_every_exercise(masters_graded):
+    # the student's own "k of n" (tests/test_selfcheck.py) says n of n on every solved notebook
+    executed = sorted(masters_graded["work"].rglob("*.ipynb"))
+    assert len(executed) == len(MASTER_PATHS)
+    for path in executed:
+        nb = nbformat.read(path, as_version=4)
+        n = sum("check" in c.metadata.get("tags", []) for c in nbformat.read(MASTERS / path.name, as_version=4).cells)
+        points = sum(c.metadata["points"] for c in nbformat.read(MASTERS / path.name, as_version=4).cells
+                     if "check" in c.metadata.get("tags", []))
+        assert summary_line(nb) == f"{n} of {n} exercises pass, {points} of {points} points", path.name
+
+
 @pytest.mark.xdist_group("graded-masters")  # one worker grades them once (module fixture)
 def test_the_grade_command_prints_a_full_line_per_master(masters_graded):
     table = masters_graded["printed"].splitlines()

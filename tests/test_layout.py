@@ -42,8 +42,9 @@ def _room(module: str) -> str:
     top = module.split(".")[1] if "." in module else ""
     if top in ("", "__main__"):
         return "package"
-    # atomic writes, Dask connections, settings read from the environment: plain Python, the floor every room stands on
-    if top in ("_files", "_cluster", "settings"):
+    # atomic writes, Dask connections, settings read from the environment, the exercises' summary table: plain
+    # Python, the floor every room stands on
+    if top in ("_files", "_cluster", "settings", "_summary"):
         return "base"
     return "theory" if top in THEORY else top
 

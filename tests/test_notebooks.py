@@ -41,6 +41,10 @@ def test_released_notebook_fails_at_its_exercises_and_every_check_fails(path, mo
     assert first["ename"] in ("NotImplementedError", "CheckFailed") and "Exercise" in first["evalue"], (
         f"{path.name}: the first error is {first['ename']}: {first['evalue']} in cell {first_cell.id}, not at an exercise"
     )
+    # the summary cell (the last) ran every check again without stopping: none passes
+    n = sum("check" in c.metadata.get("tags", []) for c in nb.cells)
+    shown = "".join(o.get("text", "") for o in nb.cells[-1].get("outputs", []) if o.get("output_type") == "stream")
+    assert shown.strip().splitlines()[-1].startswith(f"0 of {n} exercises pass, 0 of "), f"{path.name}: {shown}"
     failed_checks = {c.id: out for c, out in errors if "check" in c.metadata.get("tags", [])}
     for cell in nb.cells:
         if "check" not in cell.metadata.get("tags", []):

@@ -30,9 +30,13 @@ notebook                                   check module (``dpgcore.checks.``)
 12-d4pg                                    ``distributional_checks``
 13-learning-from-pixels                    ``pixels_checks``
 =========================================  ============================================
+
+Each notebook ends with ``checks.summary``: every exercise's check again, without stopping at
+the first that fails, and "k of n exercises pass" (:mod:`dpgcore.checks.summary`).
 """
 
 from dpgcore.checks._base import call, call_on_copies, compare, diagnose, fail, passed
+from dpgcore.checks.summary import summary
 from dpgcore.checks.autodiff import central_difference, quadratic_form_gradient, softmax_transition_jacobian
 from dpgcore.checks.bias import bias_fixed_point, clipped_double_bias, clipped_double_estimate, expected_max_of_two
 from dpgcore.checks.bias import first_order_overestimate
@@ -69,6 +73,7 @@ __all__ = [
     "diagnose",
     "fail",
     "passed",
+    "summary",
     "central_difference",
     "quadratic_form_gradient",
     "softmax_transition_jacobian",

@@ -1,4 +1,4 @@
-"""The ``dpg-course`` command: release, grade, course, site, and train.
+"""The ``dpg-course`` command: release, workspace, check, grade, course, site, and train.
 
 ``release``, ``grade`` and ``course`` find the project's folders through
 ``dpgcore.course.paths`` (so they work from any directory) and never import
@@ -26,6 +26,24 @@ def _release(args) -> int:
     for path in release.release_all(masters, out):
         print(f"wrote {path}")
     return 0
+
+
+def _workspace(args) -> int:
+    from pathlib import Path
+
+    from dpgcore.course import paths, workspace
+
+    folder = Path(args.dir) if args.dir else (paths.project_root() or Path.cwd()) / workspace.DEFAULT_FOLDER
+    for line in workspace.update(paths.notebooks_dir(args.released), folder):
+        print(line)
+    print(f"your notebooks are in {folder}")
+    return 0
+
+
+def _check(args) -> int:
+    from dpgcore.course import selfcheck
+
+    return selfcheck.report(args.notebooks, timeout=args.timeout)
 
 
 def _grade(args) -> int:
@@ -104,6 +122,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="the student notebooks (default: notebooks/ of this project)")
     p.add_argument("--check", action="store_true", help="exit 1 if notebooks/ is not what the masters release")
     p.set_defaults(func=_release)
+
+    p = sub.add_parser("workspace", help="copy the released notebooks into your own folder; never overwrite your work")
+    p.add_argument("--dir", default=None, help="your folder (default: workspace/ of this project, git-ignored)")
+    p.add_argument("--released", default=None, help="the released notebooks (default: notebooks/ of this project)")
+    p.set_defaults(func=_workspace)
+
+    p = sub.add_parser("check", help="run your notebook and print which exercises pass (before you hand it in)")
+    p.add_argument("notebooks", nargs="+", help="your notebooks, or a folder of them")
+    p.add_argument("--timeout", type=float, default=300, help="seconds per cell (> 0)")
+    p.set_defaults(func=_check)
 
     p = sub.add_parser("grade", help="grade submitted notebooks with nbmake")
     p.add_argument("submissions", help="folder of submissions: one sub-folder per student, or notebooks")
