@@ -23,6 +23,7 @@ course: $(STAMP)
 # the website again from the notebooks `make course` executed (nothing is re-run)
 site: $(STAMP)
 	$(BIN)/dpg-course site --out build/course
+	$(BIN)/dpg-course site --edition student --out build/student
 
 # JOBS notebooks run side by side, so each trains its runs one after another (DPGCORE_WORKERS=1): no more
 # trainers than cores, and the same numbers (dpgcore/settings.py). --dist loadgroup keeps a module whose

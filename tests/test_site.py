@@ -11,7 +11,9 @@ own browser download is never used.
 from __future__ import annotations
 
 import base64
+import contextlib
 import fcntl
+import html.parser
 import functools
 import http.server
 import json
@@ -27,7 +29,7 @@ from urllib.request import urlopen
 import nbformat
 import pytest
 
-from dpgcore.course import build, site, syllabus
+from dpgcore.course import build, release, site, syllabus
 
 ROOT = Path(__file__).resolve().parents[1]
 MASTERS = ROOT / "course" / "masters"
@@ -247,16 +249,30 @@ class _QuietHandler(http.server.SimpleHTTPRequestHandler):
         pass
 
 
-@pytest.fixture(scope="module")
-def served(built_site):
-    """The site on 127.0.0.1 (a free port) from a thread; yields the base URL."""
-    handler = functools.partial(_QuietHandler, directory=str(built_site.index.parent))
+@contextlib.contextmanager
+def _serve(folder):
+    """``folder`` on 127.0.0.1 (a free port) from a thread; yields the base URL."""
+    handler = functools.partial(_QuietHandler, directory=str(folder))
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
-    yield f"http://127.0.0.1:{server.server_address[1]}/"
-    server.shutdown()
-    server.server_close()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}/"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+@pytest.fixture(scope="module")
+def served(built_site):
+    with _serve(built_site.index.parent) as base:
+        yield base
+
+
+@pytest.fixture(scope="module")
+def student_served(student_site):
+    with _serve(student_site.index.parent) as base:
+        yield base
 
 
 @pytest.fixture(scope="module")
@@ -290,6 +306,15 @@ def browser_context(chromium, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def crawl(served, browser_context):
+    return _crawl(served, browser_context)
+
+
+@pytest.fixture(scope="module")
+def student_crawl(student_served, browser_context):
+    return _crawl(student_served, browser_context)
+
+
+def _crawl(served, browser_context):
     """Visits every page reachable from the index; records every request and aborts those leaving the site."""
     outside: list[str] = []
     local = urlparse(served).netloc
@@ -325,6 +350,7 @@ def crawl(served, browser_context):
             if target.startswith(served) and target.endswith(".html") and target not in pages:
                 queue.append(target)
     page.close()
+    browser_context.unroute("**/*")
     return {"pages": pages, "outside": outside, "errors": errors, "base": served}
 
 
@@ -490,3 +516,97 @@ def test_notebook_01_is_typeset_when_opened_from_disk_with_the_network_off(built
     assert blocked == [], f"from disk the page still asks for {blocked}"
     assert spans > 0 and rendered >= spans, f"{rendered} of {spans} math elements typeset from disk"
     assert fonts and not [f for f in fonts if f.endswith(":error")], f"MathJax fonts from disk: {fonts}"
+
+
+# ---------------------------------------------------------------- the student edition
+
+
+@pytest.fixture(scope="module")
+def student_site(tmp_path_factory):
+    """The student edition from every released notebook (nothing to execute: about 10 s of Sphinx)."""
+    return site.build_site(ROOT / "notebooks", tmp_path_factory.mktemp("student-site") / "student", edition="student")
+
+
+class _Text(html.parser.HTMLParser):
+    """The text of a page as a reader (or a search engine) gets it: no script, no style, highlighting undone."""
+
+    def __init__(self):
+        super().__init__()
+        self.parts, self._skip = [], 0
+
+    def handle_starttag(self, tag, attrs):
+        self._skip += tag in ("script", "style")
+
+    def handle_endtag(self, tag):
+        self._skip -= tag in ("script", "style") and self._skip > 0
+
+    def handle_data(self, data):
+        if not self._skip:
+            self.parts.append(data)
+
+
+def _page_text(path: Path) -> str:
+    parser = _Text()
+    parser.feed(path.read_text(encoding="utf-8"))
+    return " ".join("".join(parser.parts).split())
+
+
+def _secret_solution_lines() -> dict[str, list[str]]:
+    """Per master, the lines of its solution blocks (16+ characters) that no released notebook has anywhere."""
+    released = " ".join(" ".join(c.source.split()) for path in sorted((ROOT / "notebooks").glob("*.ipynb"))
+                        for c in nbformat.read(path, as_version=4).cells)
+    secrets = {}
+    for master in sorted(MASTERS.glob("*.ipynb")):
+        lines, inside = [], False
+        for cell in nbformat.read(master, as_version=4).cells:
+            for line in cell.source.splitlines() if cell.cell_type == "code" else []:
+                if release.BEGIN in line:
+                    inside = True
+                elif "### END SOLUTION" in line:
+                    inside = False
+                elif inside and len(" ".join(line.split())) >= 16 and " ".join(line.split()) not in released:
+                    lines.append(" ".join(line.split()))
+        secrets[master.stem] = lines
+    return secrets
+
+
+def test_student_edition_shows_no_line_of_any_solution(student_site, built_site):
+    secrets = _secret_solution_lines()
+    assert sum(map(len, secrets.values())) > 100  # what is looked for
+    assert [p.stem for p in student_site.pages] == [m.stem for m in sorted(MASTERS.glob("*.ipynb"))]
+    for page in student_site.pages + [student_site.index]:
+        text = _page_text(page)
+        shown = [line for lines in secrets.values() for line in lines if line in text]
+        assert not shown, f"{page.name} shows solution lines: {shown[:3]}"
+    assert "Student edition." in _page_text(student_site.index)
+    # the search can find them: the instructor edition (the executed masters) shows them
+    if not os.environ.get("DPGCORE_SITE_TEST_SITE"):
+        instructor = _page_text(built_site.index.parent / "00-autodiff-and-gradient-checks.html")
+        assert sum(line in instructor for line in secrets["00-autodiff-and-gradient-checks"]) >= 3
+        assert "Instructor edition, solutions included." in _page_text(built_site.index)
+
+
+def test_student_edition_refuses_executed_notebooks(built_site, tmp_path):
+    with pytest.raises(ValueError, match="a student edition shows released notebooks"):
+        site.build_site(built_site.index.parent, tmp_path / "student", edition="student")
+
+
+def test_student_edition_pages_load_offline_with_hints_collapsed(student_crawl, student_site):
+    pages = student_crawl["pages"]
+    for name in ["index.html"] + [p.name for p in student_site.pages]:
+        assert student_crawl["base"] + name in pages, f"{name} is not reachable from the student index"
+    assert all(info["status"] == 200 for info in pages.values())
+    assert student_crawl["outside"] == [] and student_crawl["errors"] == [], (student_crawl["outside"], student_crawl["errors"])
+    assert sum(len(info["dropdowns"]) for info in pages.values()) >= 20  # every notebook's hints
+    assert not any(any(info["dropdowns"]) for info in pages.values()), "a hint is open before the reader asks for it"
+
+
+def test_student_edition_math_is_typeset(student_served, browser_context):
+    page = browser_context.new_page()
+    page.goto(student_served + MATH_PAGE, wait_until="networkidle")
+    _typeset(page)
+    spans = page.eval_on_selector_all(".math", "els => els.length")
+    rendered = page.eval_on_selector_all("mjx-container", "els => els.length")
+    errors = page.eval_on_selector_all("mjx-merror", "els => els.map(e => e.textContent)")
+    page.close()
+    assert spans > 0 and rendered >= spans and not errors, (spans, rendered, errors[:5])

@@ -85,26 +85,42 @@ def _course(args) -> int:
         status = "ok" if r.ok else f"FAILED ({r.error})"
         print(f"{r.name:45s} {r.seconds:7.1f} s  {status}")
     site_ok = _write_site(out, args.masters)
-    return 0 if all(r.ok for r in results) and site_ok else 1
+    # the student edition beside it, to publish to a class: the released notebooks, no solution, no output
+    student_ok = _write_site(_student_site_dir(None if args.out is None else out.parent / "student"), args.masters, "student")
+    return 0 if all(r.ok for r in results) and site_ok and student_ok else 1
 
 
-def _write_site(out, masters=None) -> bool:
-    """Build the website from the notebooks executed into ``out``; False when a page would load from outside."""
+def _write_site(out, masters=None, edition="instructor") -> bool:
+    """Build one edition of the website (instructor: from the notebooks executed into ``out``; student: from
+    ``notebooks/``); False when a page would load from outside."""
     from dpgcore.course import paths, site
 
-    result = site.build_site(out, out, masters=paths.masters_dir(masters))
+    if edition == "student":
+        result = site.build_site(paths.notebooks_dir(), out, masters=paths.masters_dir(masters), edition="student")
+    else:
+        result = site.build_site(out, out, masters=paths.masters_dir(masters))
     for line in result.warnings:
         print(f"sphinx: {line}", file=sys.stderr)
     for line in result.external:
         print(f"loads from outside the site: {line}", file=sys.stderr)
-    print(f"wrote the course website, {len(result.pages)} notebook pages, in {result.seconds:.1f} s: {result.index}")
+    print(f"wrote the {edition} edition of the course website, {len(result.pages)} notebook pages, in "
+          f"{result.seconds:.1f} s: {result.index}")
     return not result.external
+
+
+def _student_site_dir(given=None):
+    from pathlib import Path
+
+    from dpgcore.course import paths
+
+    return Path(given) if given is not None else paths.build_dir().parent / "student"
 
 
 def _site(args) -> int:
     from dpgcore.course import paths
 
-    return 0 if _write_site(paths.build_dir(args.out), args.masters) else 1
+    out = _student_site_dir(args.out) if args.edition == "student" else paths.build_dir(args.out)
+    return 0 if _write_site(out, args.masters, args.edition) else 1
 
 
 def _train(args) -> int:
@@ -147,15 +163,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run notebooks without bubblewrap (unsafe: only for a trusted class)")
     p.set_defaults(func=_grade)
 
-    p = sub.add_parser("course", help="execute every master into build/course, then build the website there")
+    p = sub.add_parser("course", help="execute every master into build/course, then build the website there "
+                                      "(instructor edition) and the student edition in build/student")
     p.add_argument("--masters", default=None, help="the master notebooks (default: course/masters of this project)")
     p.add_argument("--out", default=None, help="where the pages go (default: build/course of this project)")
     p.add_argument("--jobs", type=int, default=2)
     p.set_defaults(func=_course)
 
-    p = sub.add_parser("site", help="rebuild the website from the notebooks already executed into build/course")
+    p = sub.add_parser("site", help="rebuild the website from the notebooks already executed into build/course "
+                                    "(--edition student: from notebooks/ into build/student)")
     p.add_argument("--out", default=None, help="the executed notebooks and the website (default: build/course of this project)")
     p.add_argument("--masters", default=None, help="leave out executed notebooks whose master is not here (default: course/masters)")
+    p.add_argument("--edition", choices=["instructor", "student"], default="instructor",
+                   help="instructor: the executed masters, solutions included (build/course); student: the released "
+                        "notebooks, no solution and no output (build/student), the one to publish to a class")
     p.set_defaults(func=_site)
 
     p = sub.add_parser("train", help="train one agent on a pendulum and save its record")

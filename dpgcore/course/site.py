@@ -125,6 +125,10 @@ def _was_executed(nb: nbformat.NotebookNode) -> bool:
     return not code or any(c.get("execution_count") is not None or c.get("outputs") for c in code)
 
 
+def _has_solution_or_output(nb: nbformat.NotebookNode) -> bool:
+    return any(c.cell_type == "code" and (c.get("outputs") or "BEGIN SOLUTION" in c.source) for c in nb.cells)
+
+
 def _title(nb: nbformat.NotebookNode, fallback: str) -> str:
     for cell in nb.cells:
         if cell.cell_type == "markdown":
@@ -170,20 +174,29 @@ def _page_source(nb: nbformat.NotebookNode, student: Path | None) -> str:
     return nbformat.writes(nb, version=4)
 
 
-def _index_source(intro: str, rows: list[SyllabusRow], pages: list[tuple[str, str, bool]]) -> str:
-    """The index page: introduction, then each notebook with its goals, prerequisites and download.
+EDITIONS = {
+    "instructor": ("**Instructor edition, solutions included.** Each page below is a master notebook executed by "
+                   "`make course`, with its solutions, outputs and figures: do not publish it to a class before its "
+                   "deadline (the student edition, `build/student/`, is the one to publish). The student notebooks hold "
+                   "the same text with the exercises left blank; download one, open it in JupyterLab (`make lab` in a "
+                   "clone) and run its check cells."),
+    "student": ("**Student edition.** Each page below is a notebook as you receive it: every exercise left blank, "
+                "no outputs, the hints collapsed until you open them. Download one, open it in JupyterLab (`make lab` "
+                "in a clone), and run its cells and checks."),
+}
+
+
+def _index_source(intro: str, rows: list[SyllabusRow], pages: list[tuple[str, str, bool]],
+                  edition: str = "instructor") -> str:
+    """The index page: which edition it is, the introduction, then each notebook with its goals and download.
 
     ``pages``: (docname, title, has a student notebook) in order.
     """
     by_number = {row.number: row for row in rows}
-    out = ["# Deterministic policy gradients, a theory-first course", ""]
+    out = ["# Deterministic policy gradients, a theory-first course", "", EDITIONS[edition], ""]
     if intro:
         out += [intro, ""]
     out += [
-        "Each page below is a notebook executed by `make course`, with its outputs and figures. "
-        "The student notebooks hold the same text with the exercises left blank; download one, open it in "
-        "JupyterLab (`make lab` in a clone) and run its check cells.",
-        "",
         "```{toctree}",
         ":hidden:",
         ":maxdepth: 1",
@@ -270,17 +283,21 @@ a.reference.download code.download {
 """
 
 
-def build_site(executed=None, out=None, syllabus=None, student=None, masters=None, quiet: bool = True) -> SiteResult:
-    """Build the website from already executed notebooks.
+def build_site(executed=None, out=None, syllabus=None, student=None, masters=None, quiet: bool = True,
+               edition: str = "instructor") -> SiteResult:
+    """Build the website from already executed notebooks (instructor edition) or from the released ones (student).
 
     Args:
-      executed: the folder of executed ``NN-topic.ipynb`` (default: the project's ``build/course``).
+      executed: the folder of executed ``NN-topic.ipynb`` (default: the project's ``build/course``); for
+        ``edition="student"``, the released notebooks (default: the project's ``notebooks/``), shown as they are.
       out: where the website goes (default: the same folder as ``executed``).
       syllabus: the syllabus (default: the project's ``course/syllabus.md``; missing is allowed).
       student: the student notebooks to link for download (default: the project's ``notebooks/``).
       masters: if given, an executed notebook without a master of the same name in this folder
         (renamed, removed since) is left out of the site; ``dpg-course`` passes ``course/masters``.
       quiet: hide Sphinx's progress output (warnings are returned either way).
+      edition: ``"instructor"`` (solutions and outputs: not for a class) or ``"student"`` (no solution, no
+        output; its index says which it is).
 
     Returns:
       a :class:`SiteResult`; ``external`` lists anything a page would fetch from outside the site.
@@ -289,6 +306,10 @@ def build_site(executed=None, out=None, syllabus=None, student=None, masters=Non
       ValueError: no executed notebook in ``executed``, one that was never executed, or Sphinx failing.
     """
     start = time.perf_counter()
+    if edition not in EDITIONS:
+        raise ValueError(f"edition must be one of {sorted(EDITIONS)}, got {edition!r}")
+    if edition == "student" and executed is None:
+        executed = paths.notebooks_dir()
     executed = paths.build_dir(executed).resolve()  # absolute: conf.py's paths are read from another folder
     out = Path(out).resolve() if out is not None else executed
     notebooks = executed_notebooks(executed)
@@ -320,7 +341,10 @@ def build_site(executed=None, out=None, syllabus=None, student=None, masters=Non
     planned = {"conf.py", "index.md"}
     for path in notebooks:
         nb = nbformat.read(path, as_version=4)
-        if not _was_executed(nb):
+        if edition == "student" and _has_solution_or_output(nb):
+            raise ValueError(f"a student edition shows released notebooks, but {path} has outputs or a solution "
+                             "block; pass the folder `dpg-course release` writes (notebooks/)")
+        if edition == "instructor" and not _was_executed(nb):
             raise ValueError(
                 f"executed must hold executed notebooks, but {path} has no outputs; run `make course` first"
             )
@@ -336,7 +360,7 @@ def build_site(executed=None, out=None, syllabus=None, student=None, masters=Non
             stale.unlink()
 
     intro, rows = read_syllabus(syllabus) if syllabus is not None else ("", [])
-    _write_if_changed(source / "index.md", _index_source(intro, rows, pages))
+    _write_if_changed(source / "index.md", _index_source(intro, rows, pages, edition))
     _write_if_changed(source / "conf.py", _CONF.format(static=str(static)))
 
     out.mkdir(parents=True, exist_ok=True)
