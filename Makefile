@@ -64,6 +64,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench.py
 	$(BIN)/python benchmarks/bench_d4pg.py
 	$(BIN)/python benchmarks/bench_pixels.py
+	$(BIN)/python benchmarks/bench_masters.py
 
 clean:
 	rm -rf build

@@ -16,6 +16,15 @@ RELEASED_GRADED = ["00-autodiff-and-gradient-checks", "01-dpg-theorem", "04-lqr"
 # Notebooks executed by tests must not fight over the two cores with BLAS threads.
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
 
+# Each test worker is a process that trains and checks: the one-time set-up rl.train would do at the first
+# training test, done first, so every compiled program (the checks' many small eager ones too) goes to the
+# persistent compilation cache that the other worker and the notebooks' kernels read (rl.setup in their first
+# cell). Measured warm against cold at load 5-6: the 6.2 check 6 s instead of 32, the 6.4 check 12 s instead
+# of 57. The cache changes no number (tests/test_rl.py).
+from dpgcore import rl  # noqa: E402
+
+rl.setup()
+
 
 @pytest.fixture
 def rng():

@@ -5,6 +5,7 @@ killed with their process groups at the end. The rows and the training records
 must equal the local ones (only wall-clock fields differ).
 """
 
+import csv
 import os
 import shutil
 import signal
@@ -92,27 +93,27 @@ def submissions(tmp_path_factory):
     return root
 
 
-def _without_seconds(rows):
-    return [r._replace(seconds=0.0) for r in rows]
+def _csv_rows(path, keep_seconds=False):
+    with open(path, newline="") as handle:
+        return [{k: v for k, v in row.items() if keep_seconds or k != "seconds"} for row in csv.DictReader(handle)]
 
 
-def test_grading_on_the_cluster_gives_the_same_rows_as_local_grading(scheduler, submissions):
+def test_grading_through_the_scheduler_gives_the_same_rows_as_local_grading(scheduler, submissions, tmp_path):
+    # the class is graded twice, here and through `dpg-course grade --scheduler` (the instructor's command)
+    from dpgcore.course import cli, reports
+
     local = grading.grade(submissions, MASTERS, jobs=2, timeout=TIMEOUT)
-    remote = grading.grade(submissions, MASTERS, timeout=TIMEOUT, scheduler=scheduler)
-    assert _without_seconds(remote) == _without_seconds(local)
-    statuses = {(r.submission, r.exercise): r.status for r in remote}
+    statuses = {(r.submission, r.exercise): r.status for r in local}
     assert statuses[("partial", "0.1")] == "failed" and statuses[("partial", "0.2")] == "passed"
     assert statuses[("library_call", "0.1")] == "library" and statuses[("tampered", "0.1")] == "tampered"
-    assert all(r.seconds > 0 for r in remote if r.status != "unreadable")
-
-
-def test_cli_grades_through_the_scheduler(scheduler, submissions, tmp_path):
-    from dpgcore.course import cli
-
+    reports.write_csv(local, tmp_path / "local.csv")
     code = cli.main(["grade", str(submissions), "--scheduler", scheduler, "--timeout", str(TIMEOUT),
                      "--csv", str(tmp_path / "grades.csv"), "--gradebook", str(tmp_path / "gradebook.csv"),
                      "--feedback", str(tmp_path / "feedback")])
     assert code == 0
+    remote = _csv_rows(tmp_path / "grades.csv")
+    assert remote == _csv_rows(tmp_path / "local.csv") and len(remote) == len(local)
+    assert all(float(r["seconds"]) > 0 for r in _csv_rows(tmp_path / "grades.csv", True) if r["status"] != "unreadable")
     book = (tmp_path / "gradebook.csv").read_text().splitlines()
     assert book[0] == "student,Exercise 0.1,Exercise 0.2,Exercise 0.3,total" and "solved,1,1,1,3" in book
     assert len(list((tmp_path / "feedback").glob("*.md"))) == 5

@@ -1,9 +1,13 @@
 """The promise grading starts from: every master, handed in as a student's submission, earns full points.
 
 All 14 masters are graded as one student's folder with ``dpg-course grade --jobs 2`` (the command an
-instructor runs), at the default scale; every exercise must pass with no message and no cell of the graded
-notebooks may raise. This run also stands in for running the masters under nbmake (it runs every master
-cell, plus the grader's guard and restored checks), so ``make test`` does not run them twice. Then one
+instructor runs); every exercise must pass with no message and no cell of the graded notebooks may raise.
+The labs train at a tenth of their budgets (``DPGCORE_SCALE=0.1``, as tests/test_sections.py and
+tests/test_notebooks.py run them): whether a check passes does not depend on how long an agent trained (the
+checks call the student's functions on their own inputs), and at the default scale this run alone took over
+ten minutes of the suite's twenty. The masters at their default budgets are timed by ``make bench``
+(benchmarks/bench_masters.py, against the 120 s each may take). This run also stands in for running the
+masters under nbmake (it runs every master cell, plus the grader's guard and restored checks). Then one
 released notebook per room of the library the course teaches is graded: 0 points, ``failed``, never
 ``tampered``.
 """
@@ -37,7 +41,7 @@ def _cell_errors(folder):
 
 @pytest.fixture(scope="module")
 def masters_graded(tmp_path_factory, monkeypatch_module):
-    monkeypatch_module.delenv("DPGCORE_SCALE", raising=False)  # the masters' own budgets
+    monkeypatch_module.setenv("DPGCORE_SCALE", "0.1")  # a tenth of the labs' budgets (see above)
     root = tmp_path_factory.mktemp("class")
     (root / "instructor").mkdir()
     for path in MASTER_PATHS:
@@ -49,6 +53,7 @@ def masters_graded(tmp_path_factory, monkeypatch_module):
         code = cli.main(["grade", str(root), "--jobs", "2", "--workdir", str(work), "--csv", str(out / "grades.csv"),
                          "--gradebook", str(out / "gradebook.csv"), "--feedback", str(out / "feedback")])
     seconds = time.perf_counter() - start
+    monkeypatch_module.delenv("DPGCORE_SCALE", raising=False)
     print(printed.getvalue())  # shown with -rA or on failure: each master's points and the wall time
     print(f"graded 14 masters in {seconds:.1f} s")
     with open(out / "grades.csv", newline="") as handle:

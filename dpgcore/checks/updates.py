@@ -49,7 +49,9 @@ def _warm_adam(opt_state, rng):
 
 def _random_agent(rng, seed, config, obs_dim, low, high, step):
     """A float64 agent: targets shaken away from the online networks, Adam moments warm, the step counter at ``step``."""
-    state = _float64(agent_lib.agent_init(jax.random.key(seed), obs_dim, len(low), low, high, config))
+    # jitted: one compilation instead of one per operation (eagerly, the initialisation compiled ~100 small programs)
+    init = jax.jit(lambda key: _float64(agent_lib.agent_init(key, obs_dim, len(low), low, high, config)))
+    state = init(jax.random.key(seed))
     shake = lambda tree: jax.tree_util.tree_map(lambda x: x + jnp.asarray(rng.normal(size=x.shape) * 0.2), tree)
     return state._replace(actor_target=shake(state.actor), critic_target=shake(state.critic),
                           actor_opt=_warm_adam(state.actor_opt, rng), critic_opt=_warm_adam(state.critic_opt, rng),
