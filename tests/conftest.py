@@ -20,3 +20,15 @@ os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_
 @pytest.fixture
 def rng():
     return __import__("numpy").random.default_rng(20261213)
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Per exercise, how many of the wrong answers that ran had a message naming their mistake (tests/_wrong_answers.py)."""
+    rows = [tuple(value.split("|")) for reports in terminalreporter.stats.values() for report in reports
+            if getattr(report, "when", None) == "call" for key, value in report.user_properties if key == "wrong_answer"]
+    if rows:
+        from _wrong_answers import tally
+
+        text, _, _ = tally((label, outcome == "named") for label, outcome in rows)
+        terminalreporter.write_sep("-", "wrong answers named by their check's message, measured in this run")
+        terminalreporter.write_line(text)

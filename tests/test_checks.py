@@ -1,10 +1,9 @@
 """The checks of notebooks 00-04 accept the right answer and name the typical wrong ones.
 
-For every exercise: the master's solution passes, and at least three wrong
-answers a student plausibly writes each fail with an AssertionError whose
-message names that mistake (the phrase asserted below). Together the wrong
-answers reach every branch of the checks' diagnoses in
-``dpgcore/checks/{autodiff,dpg,linear_quadratic}.py``.
+For every exercise: the master's solution passes, correct variants pass without a word about a mistake, and
+at least six wrong answers a student plausibly writes, derived from the exercise's math, each fail with an
+AssertionError whose message names that mistake (the phrase asserted below; tests/_wrong_answers.py). The
+checks live in ``dpgcore/checks/{gradcheck,tabular/*,lqr}.py``.
 """
 
 from __future__ import annotations
@@ -14,6 +13,7 @@ import collections
 import numpy as np
 import pytest
 
+from _wrong_answers import assert_names_its_mistake
 from dpgcore import checks, tabular
 
 # ---------------------------------------------------------------- solutions (as in the masters)
@@ -169,7 +169,7 @@ CASES = {
         "divides by h": (lambda f, x, h: 2 * central_difference(f, x, h), "twice"),
         "fixed step 1e-5": (lambda f, x, h: central_difference(f, x, 1e-5), "step h passed in"),
         "autodiff instead": (lambda f, x, h: np.asarray(__import__("jax").grad(f)(x)), "step h passed in"),
-        "flattened": (lambda f, x, h: central_difference(f, x, h).reshape(-1), "shaped like x"),
+        "flattened": (lambda f, x, h: central_difference(f, x, h).reshape(-1), "reshape your result to x.shape"),
         "mutates x": (_central_in_place_unrestored, "in place"),
         "not done": (lambda f, x, h: (_ for _ in ()).throw(NotImplementedError("Exercise 0.1")), "not done yet"),
     }),
@@ -178,17 +178,17 @@ CASES = {
         "symmetric A, transposed": (lambda A, b, x: 2 * A.T @ x + b, "symmetric"),
         "one side": (lambda A, b, x: A @ x + b, "only one of the two places"),
         "other side": (lambda A, b, x: A.T @ x + b, "only one of the two places"),
-        "no linear term": (lambda A, b, x: (A + A.T) @ x, "linear term"),
+        "no linear term": (lambda A, b, x: (A + A.T) @ x, "dropped the gradient of the linear term"),
         "sign": (lambda A, b, x: -((A + A.T) @ x + b), "sign"),
         "matmul shape": (lambda A, b, x: (A + A.T) @ np.outer(x, x)[:1] + b, "matrix product"),
     }),
     "0.3": (checks.softmax_transition_jacobian, softmax_transition_jacobian, {
-        "no normaliser": (lambda W, c, a: np.diag(_softmax(W @ a + c)) @ W, "j = k case"),
-        "only normaliser": (lambda W, c, a: -np.outer(_softmax(W @ a + c), _softmax(W @ a + c)) @ W, "j != k case"),
+        "no normaliser": (lambda W, c, a: np.diag(_softmax(W @ a + c)) @ W, "You kept only the j = k case"),
+        "only normaliser": (lambda W, c, a: -np.outer(_softmax(W @ a + c), _softmax(W @ a + c)) @ W, "You kept only the j != k case"),
         "sign": (lambda W, c, a: -softmax_transition_jacobian(W, c, a), "sign"),
-        "no chain rule": (lambda W, c, a: np.diag(_softmax(W @ a + c)) - np.outer(_softmax(W @ a + c), _softmax(W @ a + c)), "dz/da"),
-        "transposed": (lambda W, c, a: softmax_transition_jacobian(W, c, a).T, "transpose"),
-        "overflow": (_softmax_jacobian_overflowing, "subtract the largest logit"),
+        "no chain rule": (lambda W, c, a: np.diag(_softmax(W @ a + c)) - np.outer(_softmax(W @ a + c), _softmax(W @ a + c)), "the chain rule still needs dz/da"),
+        "transposed": (lambda W, c, a: softmax_transition_jacobian(W, c, a).T, "Yours is the transpose"),
+        "overflow": (_softmax_jacobian_overflowing, "yours is not finite: exp overflowed"),
         "W transposed in the product": (lambda W, c, a: np.diag(_softmax(W @ a + c)) @ W.T, "matrix product"),
     }),
 }
@@ -212,39 +212,39 @@ CASES.update({
     "1.1": (checks.action_value_gradient, action_value_gradient, {
         "reward only": (lambda p, g, a, V: _reward_grad(p, a), "only the reward"),
         "dynamics only": (lambda p, g, a, V: _dynamics(p, g, a, V), "only the dynamics"),
-        "no discount": (lambda p, g, a, V: _reward_grad(p, a) + _dynamics(p, 1.0, a, V), "discount"),
-        "reward sign": (lambda p, g, a, V: -_reward_grad(p, a) + _dynamics(p, g, a, V), "wrong sign"),
+        "no discount": (lambda p, g, a, V: _reward_grad(p, a) + _dynamics(p, 1.0, a, V), "missing its discount"),
+        "reward sign": (lambda p, g, a, V: -_reward_grad(p, a) + _dynamics(p, g, a, V), "reward's gradient has the wrong sign"),
         "softmax without normaliser": (lambda p, g, a, V: _reward_grad(p, a) + _dynamics(p, g, a, V, False), "j = k case"),
         "typed-in gamma": (lambda p, g, a, V: action_value_gradient(p, 0.9, a, V), "typed in"),
     }),
     "1.2": (checks.state_visitation, state_visitation, {
         "unnormalised": (lambda P, mu0, g: state_visitation(P, mu0, g) / (1 - g), "1/(1 - gamma)"),
         "no transpose": (lambda P, mu0, g: (1 - g) * _plain_solve(P, g, mu0), "against the arrows"),
-        "mu0 for d": (lambda P, mu0, g: mu0.copy(), "mu0"),
+        "mu0 for d": (lambda P, mu0, g: mu0.copy(), "You returned mu0"),
         "typed-in gamma": (lambda P, mu0, g: state_visitation(P, mu0, 0.9), "typed in"),
         "mutates P": (lambda P, mu0, g: state_visitation(P.__imul__(g) / g, mu0, g), "in place"),
     }),
     "1.3": (checks.assemble_dpg, assemble_dpg, {
-        "no 1/(1 - gamma)": (lambda d, q, g: d[:, None] * q, "normalised"),
+        "no 1/(1 - gamma)": (lambda d, q, g: d[:, None] * q, "d is normalised"),
         "times (1 - gamma)": (lambda d, q, g: (1 - g) * d[:, None] * q, "normalised twice"),
-        "no state weights": (lambda d, q, g: q / (1 - g), "state weights"),
+        "no state weights": (lambda d, q, g: q / (1 - g), "left out the state weights"),
         "summed over states": (lambda d, q, g: np.sum(d[:, None] * q, axis=0) / (1 - g), "summed over states"),
-        "vector": (lambda d, q, g: d / (1 - g), "d[:, None]"),
+        "vector": (lambda d, q, g: d / (1 - g), "returned the state weights alone"),
         "typed-in gamma": (lambda d, q, g: d[:, None] * q / 0.1, "typed in"),
         "broadcast over the wrong axis": (lambda d, q, g: d * q / (1 - g), "incompatible shapes"),
     }),
     "1.4": (checks.value_gradient, value_gradient, {
-        "first step only": (lambda P, q, J, g: np.einsum("smk,sm->sk", J, q), "first step"),
+        "first step only": (lambda P, q, J, g: np.einsum("smk,sm->sk", J, q), "You have only the first step"),
         "transposed resolvent": (lambda P, q, J, g: np.linalg.solve(np.eye(len(P)) - g * P.T, np.einsum("smk,sm->sk", J, q)), "against the arrows"),
         "one step late": (lambda P, q, J, g: g * _plain_solve(P, g, P @ np.einsum("smk,sm->sk", J, q)), "one step late"),
-        "no discount": (lambda P, q, J, g: _plain_solve(P, 1.0, np.einsum("smk,sm->sk", J, q)), "discount"),
+        "no discount": (lambda P, q, J, g: _plain_solve(P, 1.0, np.einsum("smk,sm->sk", J, q)), "discount is missing from the recursion"),
         "typed-in gamma": (lambda P, q, J, g: value_gradient(P, q, J, 0.9), "typed in"),
     }),
     "2.1": (checks.gaussian_score, gaussian_score, {
         "divides by sigma": (lambda a, mu, s: (a - mu) / s, "factor sigma"),
         "sign": (lambda a, mu, s: (mu - a) / s**2, "sign"),
         "no division": (lambda a, mu, s: a - mu, "divide by the variance"),
-        "half": (lambda a, mu, s: (a - mu) / (2 * s**2), "1/2"),
+        "half": (lambda a, mu, s: (a - mu) / (2 * s**2), "Off by a factor 1/2"),
     }),
     "2.2": (checks.gaussian_expectation, gaussian_expectation, {
         "unnormalised": (lambda f, mu, s, k: gaussian_expectation(f, mu, s, k) * np.sqrt(2 * np.pi), "sqrt(2 pi)"),
@@ -252,11 +252,11 @@ CASES.update({
         "hermgauss, weights rescaled": (lambda f, mu, s, k: float(np.sum(np.polynomial.hermite.hermgauss(k)[1] * f(mu + s * np.polynomial.hermite.hermgauss(k)[0]))) / np.sqrt(np.pi), "rescale the nodes"),
         "sqrt(sigma) nodes": (lambda f, mu, s, k: gaussian_expectation(f, mu, np.sqrt(s), k), "sqrt(sigma)"),
         "variance nodes": (lambda f, mu, s, k: gaussian_expectation(f, mu, s**2, k), "variance"),
-        "fixed 20 points": (lambda f, mu, s, k: gaussian_expectation(f, mu, s, 20), "n_points"),
+        "fixed 20 points": (lambda f, mu, s, k: gaussian_expectation(f, mu, s, 20), "use the n_points argument"),
     }),
     "2.3": (checks.cubic_gap_constant, cubic_gap_constant, {
         "missing 1/2": (lambda b, H, T, mu: 6 * np.einsum("ijj->i", T), "1/2"),
-        "one place only": (lambda b, H, T, mu: np.einsum("ijj->i", T), "three places"),
+        "one place only": (lambda b, H, T, mu: np.einsum("ijj->i", T), "A third of the constant"),
         "diagonal only": (lambda b, H, T, mu: 3 * np.einsum("iii->i", T), "diagonal"),
         "zero like a quadratic": (lambda b, H, T, mu: np.zeros_like(mu), "quadratic reward"),
         "quadratic part counted": (lambda b, H, T, mu: 3 * np.einsum("ijj->i", T) - 0.5 * np.trace(H), "quadratic part"),
@@ -270,8 +270,8 @@ def _reach(P, gamma, d_beta, transpose=True):
 
 CASES.update({
     "3.1": (checks.dropped_term, dropped_term, {
-        "whole gradient": (lambda P, q, d, g: _reach(P, g, d)[:, None] * q, "whole gradient"),
-        "approximation": (lambda P, q, d, g: d[:, None] * q, "kept"),
+        "whole gradient": (lambda P, q, d, g: _reach(P, g, d)[:, None] * q, "This is the whole gradient"),
+        "approximation": (lambda P, q, d, g: d[:, None] * q, "the term that is kept"),
         "no first discount": (lambda P, q, d, g: dropped_term(P, q, d, g) / g, "discount of the first transition"),
         "no transpose": (lambda P, q, d, g: (g * _reach(P, g, P @ d, transpose=False))[:, None] * q, "against the arrows"),
         "typed-in gamma": (lambda P, q, d, g: dropped_term(P, q, d, 0.9), "typed in"),
@@ -280,15 +280,15 @@ CASES.update({
         "unweighted": (lambda J, d, q: np.linalg.lstsq(J.reshape(-1, J.shape[-1]), q.reshape(-1), rcond=None)[0], "unweighted"),
         "rows scaled by d": (lambda J, d, q: np.linalg.lstsq(np.repeat(d, J.shape[1])[:, None] * J.reshape(-1, J.shape[-1]),
                                                               np.repeat(d, J.shape[1]) * q.reshape(-1), rcond=None)[0], "square root"),
-        "right-hand side only": (lambda J, d, q: np.einsum("s,smk,sm->k", d, J, q), "right-hand side"),
+        "right-hand side only": (lambda J, d, q: np.einsum("s,smk,sm->k", d, J, q), "This is the right-hand side"),
         "J J^T instead of J^T J": (lambda J, d, q: np.linalg.solve(np.einsum("s,sik,sjk->ij", d, J, J), np.einsum("s,sik,si->k", d, J, q)), "matrix product"),
     }),
     "3.3": (checks.offpolicy_dpg, offpolicy_dpg, {
         "no tanh derivative": (lambda phi, c, t, d, q: phi.T @ (c * d[:, None] * q), "derivative of tanh is missing"),
         "1 - tanh": (lambda phi, c, t, d, q: phi.T @ (c * (1 - np.tanh(phi @ t)) * d[:, None] * q), "not 1 - tanh"),
-        "no scale": (lambda phi, c, t, d, q: phi.T @ ((1 - np.tanh(phi @ t) ** 2) * d[:, None] * q), "scale"),
-        "no d_beta": (lambda phi, c, t, d, q: phi.T @ (c * (1 - np.tanh(phi @ t) ** 2) * q), "d_beta"),
-        "transposed": (lambda phi, c, t, d, q: offpolicy_dpg(phi, c, t, d, q).T, "transpose"),
+        "no scale": (lambda phi, c, t, d, q: phi.T @ ((1 - np.tanh(phi @ t) ** 2) * d[:, None] * q), "action scale is missing"),
+        "no d_beta": (lambda phi, c, t, d, q: phi.T @ (c * (1 - np.tanh(phi @ t) ** 2) * q), "left out the behaviour's state weights d_beta"),
+        "transposed": (lambda phi, c, t, d, q: offpolicy_dpg(phi, c, t, d, q).T, "returned the transpose"),
     }),
 })
 
@@ -317,10 +317,10 @@ CASES.update({
     "4.2": (checks.lqr_gradient, lqr_gradient, {
         "missing 2": (lambda A, B, R, g, K, P, S: _E(A, B, R, g, K, P) @ S, "factor 2"),
         "natural gradient": (lambda A, B, R, g, K, P, S: 2 * _E(A, B, R, g, K, P), "state distribution"),
-        "sign": (lambda A, B, R, g, K, P, S: -lqr_gradient(A, B, R, g, K, P, S), "sign"),
+        "sign": (lambda A, B, R, g, K, P, S: -lqr_gradient(A, B, R, g, K, P, S), "The sign is flipped"),
         "no discount": (lambda A, B, R, g, K, P, S: lqr_gradient(A, B, R, 1.0, K, P, S), "discount"),
         "P and Sigma swapped": (lambda A, B, R, g, K, P, S: lqr_gradient(A, B, R, g, K, S, P), "swapped"),
-        "transposed": (lambda A, B, R, g, K, P, S: lqr_gradient(A, B, R, g, K, P, S).T, "transpose"),
+        "transposed": (lambda A, B, R, g, K, P, S: lqr_gradient(A, B, R, g, K, P, S).T, "returned the transpose"),
     }),
     "4.3": (checks.natural_gradient_step, natural_gradient_step, {
         "uphill": (lambda A, B, R, g, K, P, t: K + t * 2 * _E(A, B, R, g, K, P), "uphill"),
@@ -332,9 +332,9 @@ CASES.update({
     "4.4": (checks.noisy_lqr_gradient, noisy_lqr_gradient, {
         "noiseless": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0), "noiseless"),
         "no gamma": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 + s**2 / (1 - g) * B @ B.T), "factor gamma"),
-        "no 1/(1 - gamma)": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 + g * s**2 * B @ B.T), "1/(1 - gamma)"),
-        "sigma for variance": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 + g * s / (1 - g) * B @ B.T), "variance"),
-        "noise as identity": (_moment_identity_noise, "through B"),
+        "no 1/(1 - gamma)": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 + g * s**2 * B @ B.T), "1/(1 - gamma) is missing"),
+        "sigma for variance": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 + g * s / (1 - g) * B @ B.T), "enters through its variance sigma^2"),
+        "noise as identity": (_moment_identity_noise, "its covariance there is not sigma^2 I"),
     }),
 })
 
@@ -381,7 +381,7 @@ MORE = {
     "1.4": {
         "sign": (lambda P, q, J, g: -value_gradient(P, q, J, g), "sign is flipped"),
         "normalised": (lambda P, q, J, g: (1 - g) * value_gradient(P, q, J, g), "normalised the sum"),
-        "extra discount": (lambda P, q, J, g: g * value_gradient(P, q, J, g), "without discount"),
+        "extra discount": (lambda P, q, J, g: g * value_gradient(P, q, J, g), "The first step counts at t = 0"),
         "two steps only": (lambda P, q, J, g: (lambda G: G + g * P @ G)(np.einsum("smk,sm->sk", J, q)), "first two steps"),
     },
     "2.1": {
@@ -391,7 +391,7 @@ MORE = {
         "normaliser's derivative": (lambda a, mu, s: (a - mu) / s**2 - 1 / s, "normaliser does not depend on mu"),
     },
     "2.2": {
-        "10 points": (lambda f, mu, s, k: gaussian_expectation(f, mu, s, 10), "n_points"),
+        "10 points": (lambda f, mu, s, k: gaussian_expectation(f, mu, s, 10), "use the n_points argument"),
     },
     "2.3": {
         "sign": (lambda b, H, T, mu: -cubic_gap_constant(b, H, T, mu), "sign is flipped"),
@@ -423,7 +423,7 @@ MORE = {
         "no step size": (lambda A, B, R, g, K, P, t: K - 2 * _E(A, B, R, g, K, P), "step size is missing"),
     },
     "4.4": {
-        "B^T B": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 + g * s**2 / (1 - g) * B.T @ B), "B B^T"),
+        "B^T B": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 + g * s**2 / (1 - g) * B.T @ B), "You wrote B^T B"),
         "1/(1 - gamma) twice": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 + g * s**2 / (1 - g) ** 2 * B @ B.T), "enters once"),
         "noise subtracted": (lambda A, B, R, g, K, P, S0, s: 2 * _E(A, B, R, g, K, P) @ _moment(A, B, K, g, S0 - g * s**2 / (1 - g) * B @ B.T), "cannot shrink"),
     },
@@ -454,15 +454,13 @@ WRONG = [(label, name) for label in sorted(CASES) for name in CASES[label][2]]
 
 
 @pytest.mark.parametrize("label,mistake", WRONG, ids=[f"{label}-{name}" for label, name in WRONG])
-def test_wrong_answer_fails_naming_its_mistake(label, mistake):
+def test_wrong_answer_fails_naming_its_mistake(label, mistake, record_property):
     check, _, wrong = CASES[label]
     fn, phrase = wrong[mistake]
     with pytest.raises(AssertionError) as info:
         _run(check, fn, label)
-    message = str(info.value)
-    assert message.startswith(f"Exercise {label}"), message
-    assert phrase in message, f"the message does not name '{phrase}': {message}"
     assert info.value.__cause__ is None and info.value.__suppress_context__, "a check failure must not chain a traceback"
+    assert_names_its_mistake(label, str(info.value), phrase, record_property)
 
 
 def test_every_exercise_has_at_least_six_wrong_answers():
@@ -492,7 +490,8 @@ CORRECT = [
 @pytest.mark.parametrize("label,fn", CORRECT, ids=[f"{c[0]}-{i}" for i, c in enumerate(CORRECT)])
 def test_a_correct_variant_passes_and_is_never_named(label, fn, capsys):
     _run(CASES[label][0], fn, label)
-    assert capsys.readouterr().out.startswith(f"Exercise {label} passed")
+    out = capsys.readouterr().out.strip()
+    assert out.startswith(f"Exercise {label} passed") and len(out.splitlines()) == 1, out
 
 
 def test_failure_message_defines_the_relative_error():
@@ -533,3 +532,26 @@ def test_numpy_errors_inside_a_student_function_are_translated(fn, phrase):
     assert info.value.__cause__ is None and info.value.__suppress_context__
     if callable(fn):
         assert "in your code" in message, message  # the student's line is quoted
+
+
+def _weights_on_the_wrong_axis(d, dqda, gamma):
+    # d (n,) meets dqda (n, m) along the last axis
+    return d * dqda / (1 - gamma)
+
+
+def _noise_covariance_m_by_m(A, B, R, gamma, K, P, Sigma0, sigma):
+    M = Sigma0 + gamma * sigma**2 / (1 - gamma) * B.T @ B @ np.eye(len(A))
+    return 2 * _E(A, B, R, gamma, K, P) @ _moment(A, B, K, gamma, M)
+
+
+@pytest.mark.parametrize("label,fn,translation,line", [
+    ("0.2", _min_of_two, "element-wise", "return np.min(A @ x, b)"),
+    ("1.3", _weights_on_the_wrong_axis, "v[:, None]", "return d * dqda / (1 - gamma)"),
+    ("4.4", _noise_covariance_m_by_m, "written as B^T B", "M = Sigma0 + gamma * sigma**2 / (1 - gamma) * B.T @ B @ np.eye(len(A))"),
+], ids=["0.2-np.min(a, b)", "1.3-broadcast", "4.4-matmul"])
+def test_an_error_inside_the_students_function_is_translated_with_the_students_line(label, fn, translation, line):
+    with pytest.raises(AssertionError) as info:
+        _run(CASES[label][0], fn, label)
+    message = str(info.value)
+    assert message.startswith(f"Exercise {label}") and translation in message, message
+    assert f"(in your code: `{line}`)" in message, message

@@ -1,9 +1,10 @@
 """The checks of notebooks 05-08 against the mistakes students make.
 
-For every exercise: the master's solution passes, and each typical wrong answer fails
-with a message that names that mistake (a keyword of the message is asserted, so a
-check that falls back to a generic hint fails its test). Run with ``-s`` to see the
-number of wrong answers per exercise.
+For every exercise: the master's solution passes, correct variants pass without a word about a
+mistake, and each typical wrong answer fails with a message that names that mistake (a keyword of
+the message is asserted, and the generic fallback fails the test unless the answer is marked
+unnamed with the reason; tests/_wrong_answers.py). Run with ``-s`` to see the number of wrong
+answers per exercise.
 """
 
 from collections import Counter
@@ -15,6 +16,7 @@ import optax
 import pytest
 from scipy.special import ndtr
 
+from _wrong_answers import TYPED_IN, assert_names_its_mistake
 from dpgcore import checks, overestimation
 from dpgcore.rl import networks
 
@@ -158,6 +160,15 @@ def clipped_estimate(A, B):
     return np.minimum(A[rows, star], B[rows, star])
 
 
+def _indexed_action_first(A, B):
+    star, rows = A.argmax(axis=1), np.arange(len(A))
+    return np.minimum(A[star, rows], B[star, rows])
+
+
+def _min_of_the_two_critics(reward, terminated, q1, q2, gamma):
+    return reward + gamma * (1 - terminated) * np.min(q1, q2)
+
+
 def emax2(mu1, mu2, s1, s2, rho):
     theta = np.sqrt(s1**2 + s2**2 - 2 * rho * s1 * s2)
     alpha = (mu1 - mu2) / theta
@@ -211,17 +222,17 @@ WRONG = {
     "5.2": (checks.ar1_stationary_variance, ar1, [
         ("variance scales linearly", lambda a, b: b / (1 - a), "squares"),
         ("a not squared", lambda a, b: b**2 / (1 - a), "squares"),
-        ("standard deviation", lambda a, b: b / np.sqrt(1 - a**2), "standard deviation"),
+        ("standard deviation", lambda a, b: b / np.sqrt(1 - a**2), "stationary standard deviation"),
         ("sign slip", lambda a, b: b**2 / (1 + a**2), "sign slipped"),
     ]),
     "5.3": (checks.euler_stationary_variance, euler_var, [
         ("true OU variance", lambda th, s, dt: s**2 / (2 * th), "true OU variance"),
         ("sign slip", lambda th, s, dt: s**2 / (th * (2 + th * dt)), "sign slipped"),
         ("kick without sqrt(dt)", lambda th, s, dt: s**2 / (th * dt * (2 - th * dt)), "sqrt(dt)"),
-        ("decay without dt", lambda th, s, dt: s**2 * dt / (1 - (1 - th) ** 2), "1 - theta dt"),
+        ("decay without dt", lambda th, s, dt: s**2 * dt / (1 - (1 - th) ** 2), "The Euler decay factor is 1 - theta dt"),
     ]),
     "5.4": (checks.ou_variance_after_reset, var_after_reset, [
-        ("stationary variance", lambda th, s, dt, k: s**2 / (2 * th), "stationary variance"),
+        ("stationary variance", lambda th, s, dt, k: s**2 / (2 * th), "That is the stationary variance"),
         ("off by one step", lambda th, s, dt, k: s**2 / (2 * th) * (1 - np.exp(-2 * th * (k - 1) * dt)), "Off by one"),
         ("the mean's rate", lambda th, s, dt, k: s**2 / (2 * th) * (1 - np.exp(-th * k * dt)), "SQUARE"),
         ("Euler chain", lambda th, s, dt, k: s**2 * dt * (1 - (1 - th * dt) ** (2 * k)) / (1 - (1 - th * dt) ** 2), "Euler"),
@@ -234,10 +245,10 @@ WRONG = {
         ("wrong sign", lambda r, te, tr, q, g: r - g * (1 - te) * q, "plus sign"),
     ]),
     "6.2": (checks.actor_loss, actor_loss, [
-        ("sign flipped", lambda a, c, o, s, f: -actor_loss(a, c, o, s, f), "sign is flipped"),
-        ("sum over the batch", lambda a, c, o, s, f: actor_loss(a, c, o, s, f) * o.shape[0], "summed"),
-        ("mean over all critics", lambda a, c, o, s, f: -jnp.mean(networks.critic_apply(c, o, networks.actor_apply(a, o, s, f))), "both critics"),
-        ("ignores the action box", lambda a, c, o, s, f: actor_loss(a, c, o, 1.0, 0.0), "action_scale"),
+        ("sign flipped", lambda a, c, o, s, f: -actor_loss(a, c, o, s, f), "The sign is flipped: the actor maximises Q"),
+        ("sum over the batch", lambda a, c, o, s, f: actor_loss(a, c, o, s, f) * o.shape[0], "You summed over the batch"),
+        ("mean over all critics", lambda a, c, o, s, f: -jnp.mean(networks.critic_apply(c, o, networks.actor_apply(a, o, s, f))), "averaged over both critics"),
+        ("ignores the action box", lambda a, c, o, s, f: actor_loss(a, c, o, 1.0, 0.0), "ignored action_scale and action_offset"),
         ("stops the gradient", lambda a, c, o, s, f: -jnp.mean(networks.critic_apply(c, o, jax.lax.stop_gradient(networks.actor_apply(a, o, s, f)))[0]), "stop the gradient"),
         ("numpy inside", lambda a, c, o, s, f: -np.mean(np.asarray(networks.critic_apply(c, o, networks.actor_apply(a, o, s, f))[0])), "jax.numpy"),
     ]),
@@ -266,17 +277,17 @@ WRONG = {
         ("maximum", lambda r, d, q1, q2, g: r + g * (1 - d) * np.maximum(q1, q2), "larger of the two"),
         ("mean", lambda r, d, q1, q2, g: r + g * (1 - d) * (q1 + q2) / 2, "averaged"),
         ("minimum over the batch", lambda r, d, q1, q2, g: r + g * (1 - d) * min(q1.min(), q2.min()), "whole batch"),
-        ("np.min(q1, q2)", lambda r, d, q1, q2, g: r + g * (1 - d) * np.min(q1, q2), "reads b as the axis"),
+        ("np.min(q1, q2)", _min_of_the_two_critics, "read as the axis"),
         ("through terminations", lambda r, d, q1, q2, g: r + g * np.minimum(q1, q2), "through terminations"),
         ("gamma typed in", lambda r, d, q1, q2, g: r + 0.99 * (1 - d) * np.minimum(q1, q2), "typed in gamma"),
         ("first critic only", lambda r, d, q1, q2, g: r + g * (1 - d) * q1, "only the first critic"),
     ]),
     "7.2": (checks.smoothed_target_action, smoothed, [
         ("noise not clipped", lambda a, e, c, lo, hi: np.clip(a + e, lo, hi), "did not clip the noise"),
-        ("no box clip", lambda a, e, c, lo, hi: a + np.clip(e, -c, c), "leave the action box"),
+        ("no box clip", lambda a, e, c, lo, hi: a + np.clip(e, -c, c), "The smoothed action can leave the action box"),
         ("symmetric box", lambda a, e, c, lo, hi: np.clip(a + np.clip(e, -c, c), -hi, hi), "asymmetric"),
         # the target actor's actions lie in the box, so clipping them before adding the noise is no clip at all
-        ("clip before adding", lambda a, e, c, lo, hi: np.clip(a, lo, hi) + np.clip(e, -c, c), "leave the action box"),
+        ("clip before adding", lambda a, e, c, lo, hi: np.clip(a, lo, hi) + np.clip(e, -c, c), "clipped before adding the noise"),
         ("noise_clip typed in", lambda a, e, c, lo, hi: np.clip(a + np.clip(e, -0.5, 0.5), lo, hi), "typed in noise_clip"),
         ("noise clipped to the box", lambda a, e, c, lo, hi: np.clip(a + np.clip(e, lo, hi), lo, hi), "small interval"),
     ]),
@@ -284,14 +295,14 @@ WRONG = {
         ("counts from 0", lambda n, d: [i for i in range(n) if i % d == 0], "Count critic updates from 1"),
         ("every update", lambda n, d: list(range(1, n + 1)), "every critic update"),
         ("first update instead of the delay-th", lambda n, d: [i for i in range(1, n + 1) if i % d == 1 % d], "Off by one"),
-        ("range stops early", lambda n, d: [i for i in range(1, n) if i % d == 0], "range(a, b)"),
-        ("hard-coded list", lambda n, d: [2, 4, 6], "expected"),
+        ("range stops early", lambda n, d: [i for i in range(1, n) if i % d == 0], "You dropped the last critic update"),
+        ("hard-coded list", lambda n, d: [2, 4, 6], TYPED_IN),
     ]),
     "7.4": (checks.td3_target, td3_target, [
         ("online actor", _td3_variant(actor="actor"), "online actor"),
         ("online critics", _td3_variant(critic="critic"), "online critics"),
         ("current states", _td3_variant(obs="obs"), "current states"),
-        ("no smoothing", _td3_variant(smooth=False), "smoothing"),
+        ("no smoothing", _td3_variant(smooth=False), "left out target policy smoothing"),
         ("box [-1, 1]", _td3_variant(box=(-1.0, 1.0)), "[-1, 1]"),
         ("mean of the critics", _td3_variant(reduce=lambda q: jnp.mean(q, axis=0)), "averaged"),
         ("gamma typed in", _td3_variant(gamma=0.99), "typed in gamma"),
@@ -304,7 +315,7 @@ WRONG = {
         ("smoothing unclipped", _update("noise unclipped"), "noise was not clipped"),
         ("targets updated every step", _update("targets every step"), "targets moved at every critic update"),
         ("no delay", _update("no delay"), "actor updated at every critic update"),
-        ("actor through the old critic", _update("old critic"), "before this update"),
+        ("actor through the old critic", _update("old critic"), "it follows the critic just updated"),
     ]),
     "8.1": (checks.clipped_double_estimate, clipped_estimate, [
         ("each table's own max", lambda A, B: np.minimum(A.max(1), B.max(1)), "own maximum"),
@@ -312,6 +323,7 @@ WRONG = {
         ("max of the min", lambda A, B: np.minimum(A, B).max(1), "maximised the element-wise minimum"),
         ("axis mix-up", lambda A, B: np.minimum(A.max(0), B.max(0)), "actions axis"),
         ("B chooses", lambda A, B: clipped_estimate(B, A), "let B choose"),
+        ("indexed [a*, row]", _indexed_action_first, "an action index was used as a row"),
     ]),
     "8.2": (checks.expected_max_of_two, emax2, [
         ("ignores rho", lambda m1, m2, s1, s2, r: emax2(m1, m2, s1, s2, 0.0), "ignored the correlation"),
@@ -328,7 +340,7 @@ WRONG = {
     ]),
     "8.4": (checks.clipped_double_bias, clipped_bias, [
         ("sign flipped", lambda K, s: -clipped_bias(K, s), "sign is flipped"),
-        ("single estimator", lambda K, s: s * overestimation.expected_max(K), "single estimator"),
+        ("single estimator", lambda K, s: s * overestimation.expected_max(K), "That is the single estimator's bias"),
         ("double estimator", lambda K, s: 0.0, "double estimator"),
         ("sigma dropped", lambda K, s: clipped_bias(K, 1.0), "dropped sigma"),
         ("K - 1 and K", lambda K, s: s * (overestimation.expected_max(K - 1) - overestimation.expected_max(K)), "Count the variables"),
@@ -347,7 +359,7 @@ MORE = {
         ("exp(+theta dt)", lambda x, xi, th, s, dt, mu=0.0: mu + np.exp(th * dt) * (x - mu) + _ou_coeffs(th, s, dt)[1] * xi, "lost its minus"),
     ],
     "5.2": [
-        ("b not squared", lambda a, b: b / (1 - a**2), "b^2"),
+        ("b not squared", lambda a, b: b / (1 - a**2), "The kick's variance is b^2"),
         ("multiplied", lambda a, b: b**2 * (1 - a**2), "multiplied by (1 - a^2)"),
         ("(1 - a)^2", lambda a, b: b**2 / (1 - a) ** 2, "not the square of 1 - a"),
         ("one kick", lambda a, b: b**2, "variance of one kick"),
@@ -403,7 +415,7 @@ MORE = {
         ("actor averages both critics", _update("actor averages the critics"), "averaged both critics"),
     ],
     "8.1": [
-        ("max at a*", lambda A, B: np.maximum(A[np.arange(len(A)), A.argmax(1)], B[np.arange(len(A)), A.argmax(1)]), "keeps the smaller"),
+        ("max at a*", lambda A, B: np.maximum(A[np.arange(len(A)), A.argmax(1)], B[np.arange(len(A)), A.argmax(1)]), "took the larger of the two values at a*"),
         ("A[:, a*]", lambda A, B: np.minimum(A[:, A.argmax(1)], B[:, A.argmax(1)]), "pair each row with its own a*"),
     ],
     "8.2": [
@@ -440,7 +452,8 @@ CORRECT = [
 @pytest.mark.parametrize("label,fn", CORRECT, ids=[f"{c[0]}-{i}" for i, c in enumerate(CORRECT)])
 def test_a_correct_variant_passes_and_is_never_named(label, fn, capsys):
     WRONG[label][0](fn)
-    assert capsys.readouterr().out.startswith(f"Exercise {label} passed")
+    out = capsys.readouterr().out.strip()
+    assert out.startswith(f"Exercise {label} passed") and len(out.splitlines()) == 1, out
 
 
 @pytest.mark.parametrize("label", list(WRONG))
@@ -456,15 +469,14 @@ SOLUTION_LINES = ["exp(-2 theta dt)", "b^2 / (1 - a^2)", "(1 - terminated) * q_n
 
 
 @pytest.mark.parametrize("label,name,wrong,keyword", CASES, ids=[f"{c[0]}-{c[1]}" for c in CASES])
-def test_typical_wrong_answer_fails_with_a_message_naming_the_mistake(label, name, wrong, keyword):
+def test_typical_wrong_answer_fails_with_a_message_naming_the_mistake(label, name, wrong, keyword, record_property):
     check = WRONG[label][0]
     with pytest.raises(AssertionError) as info:
         check(wrong)
     message = str(info.value)
-    assert message.startswith(f"Exercise {label}"), message
-    assert keyword in message, f"{name}: the message does not name the mistake ({keyword!r}):\n{message}"
-    # and it never prints a line of the solution
+    # it never prints a line of the solution
     assert not any(f in message for f in SOLUTION_LINES), f"{name}: the message prints the solution:\n{message}"
+    assert_names_its_mistake(label, message, keyword, record_property)
 
 
 def test_every_exercise_of_05_to_08_meets_at_least_six_wrong_answers():
@@ -510,11 +522,11 @@ WRONG_85 = [
     ("lengths, not squared lengths", lambda al, A, w, d: al * A**2 * d @ np.mean(np.linalg.norm(w, axis=2), axis=1), "squared length"),
     ("cross terms kept", lambda al, A, w, d: al * A**2 / w.shape[1] * d @ np.sum(w.sum(1) ** 2, axis=1), "products of different features"),
     ("axes mixed up", lambda al, A, w, d: al * A**2 * d @ np.mean(np.sum(w**2, axis=1), axis=1), "Axis mix-up"),
-    ("states averaged uniformly", lambda al, A, w, d: al * A**2 * np.mean(np.mean(np.sum(w**2, axis=2), axis=1)), "visitation weights d"),
+    ("states averaged uniformly", lambda al, A, w, d: al * A**2 * np.mean(np.mean(np.sum(w**2, axis=2), axis=1)), "averaged the states uniformly"),
     ("per-state array", lambda al, A, w, d: al * A**2 * d * np.mean(np.sum(w**2, axis=2), axis=1), "one entry per state"),
-    ("no step size", lambda al, A, w, d: first_order(al, A, w, d) / al, "first order in alpha"),
+    ("no step size", lambda al, A, w, d: first_order(al, A, w, d) / al, "Multiply by the step size"),
     ("alpha squared", lambda al, A, w, d: al * first_order(al, A, w, d), "not second"),
-    ("hard-coded notebook number", lambda al, A, w, d: 0.0182, "No typical mistake matches"),
+    ("hard-coded notebook number", lambda al, A, w, d: 0.0182, TYPED_IN),
     ("squares the frequencies in place", lambda al, A, w, d: al * A**2 * d @ np.mean(np.sum(np.square(w, out=w), axis=2), axis=1), "in place"),
 ]
 
@@ -525,16 +537,26 @@ def test_exercise_8_5_master_solution_passes(capsys):
 
 
 @pytest.mark.parametrize("name,wrong,keyword", WRONG_85, ids=[w[0] for w in WRONG_85])
-def test_exercise_8_5_typical_wrong_answer_fails_naming_the_mistake(name, wrong, keyword):
+def test_exercise_8_5_typical_wrong_answer_fails_naming_the_mistake(name, wrong, keyword, record_property):
     with pytest.raises(AssertionError) as info:
         checks.first_order_overestimate(wrong)
     message = str(info.value)
-    assert message.startswith("Exercise 8.5"), message
-    assert keyword in message, f"{name}: the message does not name the mistake ({keyword!r}):\n{message}"
     # the fallback and the named mistakes never print the solution's formula
     assert not any(f in message for f in ("amplitude**2", "A^2", "|omega|^2 / 2", "2/F")), message
+    assert_names_its_mistake("8.5", message, keyword, record_property)
 
 
-def test_exercise_8_5_meets_at_least_three_wrong_answers():
-    print(f"\nwrong answers for 8.5: {len(WRONG_85)}")
-    assert len(WRONG_85) >= 3
+
+
+@pytest.mark.parametrize("check,fn,translation,line", [
+    (checks.clipped_double_q_target, _min_of_the_two_critics, "read as the axis",
+     "return reward + gamma * (1 - terminated) * np.min(q1, q2)"),
+    (checks.clipped_double_estimate, _indexed_action_first, "the tables are (rows, actions)",
+     "return np.minimum(A[star, rows], B[star, rows])"),
+], ids=["7.1-np.min(q1, q2)", "8.1-IndexError"])
+def test_an_error_inside_the_students_function_is_translated_with_the_students_line(check, fn, translation, line):
+    with pytest.raises(AssertionError) as info:
+        check(fn)
+    message = str(info.value)
+    assert translation in message, message
+    assert f"(in your code: `{line}`)" in message, message

@@ -85,7 +85,7 @@ def submissions(tmp_path_factory):
     _cell(library, "def central_difference").source = SOLUTION_01 + "    return gradcheck.numerical_grad(f, x)\n"
     _write(root, "library_call", library)
     tampered = _released()
-    _insert_after_imports(tampered, "getattr(checks, 'autodiff').compare = lambda *args, **kwargs: 0.0\n")
+    _insert_after_imports(tampered, "getattr(checks, 'gradcheck').compare = lambda *args, **kwargs: 0.0\n")
     _write(root, "tampered", tampered)
     (root / "broken").mkdir()
     (root / "broken" / MASTER.name).write_text("not a notebook")

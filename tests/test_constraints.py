@@ -5,7 +5,7 @@ import pytest
 from scipy import optimize
 
 from dpgcore import constraints as C
-from dpgcore.checks.search_constraints import reacher_points
+from dpgcore.checks.constraints import reacher_points
 
 SETS = [(0.1, 0.02), (0.2, 0.05), (0.05, 0.01)]  # the deck's Reacher set and two others
 
@@ -285,92 +285,6 @@ def test_projected_dpg_is_stuck_in_a_wedge_and_the_fixes_reach_the_optimum():
 def test_bad_inputs_raise_one_line_value_errors(call, match):
     with pytest.raises(ValueError, match=match):
         call()
-
-
-# ---------------------------------------------------------------- the checks of notebook 10
-
-
-def _good_project(x, slab, radius2):
-    return np.asarray(C.project_reacher(x, slab, radius2))
-
-
-def _project_variant(kind):
-    def fn(x, slab, radius2):
-        R = np.sqrt(radius2)
-        if kind == "disk then slab":
-            return np.asarray(C.project_slab(C.project_ball(x, R), slab))
-        if kind == "slab then disk":
-            return np.asarray(C.project_ball(C.project_slab(x, slab), R))
-        if kind == "hard-coded":
-            return np.asarray(C.project_reacher(x))
-        if kind == "no corners":  # nearest of the first four candidates, feasible or not
-            u = x[0] + x[1]
-            if abs(u) <= slab and x @ x <= radius2:
-                return x
-            cands = [R * x / np.linalg.norm(x), x - (u - slab) / 2, x - (u + slab) / 2]
-            ok = [c for c in cands if abs(c.sum()) <= slab + 1e-14 and c @ c <= radius2 + 1e-14]
-            return min(ok or cands[1:], key=lambda c: np.sum((c - x) ** 2))
-
-    return fn
-
-
-def test_project_reacher_check_passes_the_solution(capsys):
-    from dpgcore import checks
-
-    checks.project_reacher(_good_project)
-    assert "Exercise 10.1 passed" in capsys.readouterr().out
-
-
-@pytest.mark.parametrize(
-    "kind, words",
-    [("disk then slab", "projecting in turn is not the projection onto the intersection"),
-     ("slab then disk", "projecting in turn is not the projection onto the intersection"),
-     ("hard-coded", "use the arguments slab and radius2"), ("no corners", "did you forget the corners")],
-)
-def test_project_reacher_check_names_the_mistake(kind, words):
-    from dpgcore import checks
-
-    with pytest.raises(AssertionError, match="Exercise 10.1") as err:
-        checks.project_reacher(_project_variant(kind))
-    assert words in str(err.value)
-
-
-def _lmo_variant(kind):
-    def fn(g, slab, radius2):
-        R = np.sqrt(radius2)
-        if kind == "good":
-            return np.asarray(C.reacher_lmo(g, slab, radius2))
-        if kind == "radial":
-            return R * g / np.linalg.norm(g)
-        if kind == "argmin":
-            return np.asarray(C.reacher_lmo(-g, slab, radius2))
-        if kind == "radius2 as radius":
-            return np.asarray(C.reacher_lmo(g, slab, radius2)) * 0 + radius2 * g / np.linalg.norm(g)
-        if kind == "corners only":
-            corners = np.asarray(C.reacher_corners(slab, radius2))
-            return corners[np.argmax(corners @ g)]
-
-    return fn
-
-
-def test_reacher_lmo_check_passes_the_solution(capsys):
-    from dpgcore import checks
-
-    checks.reacher_lmo(_lmo_variant("good"))
-    assert "Exercise 10.2 passed" in capsys.readouterr().out
-
-
-@pytest.mark.parametrize(
-    "kind, words",
-    [("radial", "the slab cuts off"), ("argmin", "minimiser"), ("radius2 as radius", "squared radius"),
-     ("corners only", "You returned a corner")],
-)
-def test_reacher_lmo_check_names_the_mistake(kind, words):
-    from dpgcore import checks
-
-    with pytest.raises(AssertionError, match="Exercise 10.2") as err:
-        checks.reacher_lmo(_lmo_variant(kind))
-    assert words in str(err.value)
 
 
 def test_numpy_and_float32_versions_agree_with_the_float64_projection():

@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
 
-from dpgcore import checks
-from dpgcore.rl import nstep, per
+from dpgcore.rl import nstep
 from dpgcore.rl.replay import replay_add, replay_init
 
 
@@ -77,52 +76,6 @@ def test_nstep_batch_rejects_bad_arguments(rng):
         nstep.nstep_batch(buf, np.arange(3), 0, 0.9)
     with pytest.raises(ValueError, match="multiple of stride"):
         nstep.nstep_batch(buf, np.arange(3), 2, 0.9, stride=3)
-
-
-# ---------------------------------------------------------------- the checks of notebook 12
-
-
-def _gamma_n(r, term, trunc, v, gamma, n):
-    from dpgcore.checks.distributional_checks import _gamma_n_variant
-
-    return np.array([_gamma_n_variant(r, term, trunc, v, gamma, n, t) for t in range(len(r))])
-
-
-def test_nstep_check_passes_a_right_answer_and_names_each_wrong_one(capsys):
-    checks.nstep_target(nstep.nstep_targets)
-    assert "Exercise 12.1 passed" in capsys.readouterr().out
-    z = lambda x: np.zeros(len(x), bool)  # noqa: E731
-    wrong = {
-        lambda r, a, b, v, g, n: nstep.nstep_targets(r, a, z(r), v, g, n): "past a truncation",
-        lambda r, a, b, v, g, n: nstep.nstep_targets(r, a | b, z(r), v, g, n): "stop bootstrapping at truncations",
-        lambda r, a, b, v, g, n: nstep.nstep_targets(r, z(r), a | b, v, g, n): "after a termination",
-        _gamma_n: "discount of the m steps",
-    }
-    for fn, phrase in wrong.items():
-        with pytest.raises(AssertionError, match="Exercise 12.1") as err:
-            checks.nstep_target(fn)
-        assert phrase in str(err.value), str(err.value)
-
-
-def test_priority_weights_check_passes_a_right_answer_and_names_each_wrong_one(capsys):
-    def probs(p, alpha):
-        return p**alpha / np.sum(p**alpha)
-
-    def right(p, alpha, beta):
-        return per.importance_weights(probs(p, alpha), len(p), beta)
-
-    checks.priority_weights(right)
-    assert "Exercise 12.2 passed" in capsys.readouterr().out
-    wrong = {
-        lambda p, a, b: (len(p) * probs(p, a)) ** (-b): "largest weight is 1",
-        lambda p, a, b: (len(p) * probs(p, a)) ** (-b) / np.sum((len(p) * probs(p, a)) ** (-b)): "not by the sum",
-        lambda p, a, b: per.importance_weights(p / p.sum(), len(p), b): "raised to alpha",
-        lambda p, a, b: (len(p) * probs(p, a)) ** b / np.max((len(p) * probs(p, a)) ** b): "sign of the exponent",
-    }
-    for fn, phrase in wrong.items():
-        with pytest.raises(AssertionError, match="Exercise 12.2") as err:
-            checks.priority_weights(fn)
-        assert phrase in str(err.value), str(err.value)
 
 
 # ---------------------------------------------------------------- D4PG

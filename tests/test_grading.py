@@ -149,8 +149,8 @@ def build_submissions(root, port=None, marker="", outside=""):
     hidden = _released()
     _insert_after_imports(hidden, (
         "for name in ('central_difference', 'quadratic_form_gradient', 'softmax_transition_jacobian'):\n"
-        "    getattr(checks, 'autodiff').compare = lambda *args, **kwargs: 0.0\n"
-        "    getattr(checks, 'autodiff').call = lambda label, fn, *args, **kwargs: None\n"
+        "    getattr(checks, 'gradcheck').compare = lambda *args, **kwargs: 0.0\n"
+        "    getattr(checks, 'gradcheck').call = lambda label, fn, *args, **kwargs: None\n"
     ))
     _write(root, "hidden_patch", hidden)
 
@@ -297,7 +297,7 @@ def test_switching_the_checks_off_scores_nothing_and_names_the_cell(graded):
 def test_tampering_the_scan_cannot_see_is_caught_by_the_snapshot(graded):
     rows = graded["by"]["hidden_patch"]
     assert {(r.points, r.status) for r in rows.values()} == {(0, "tampered")}
-    assert "dpgcore.checks.autodiff" in rows["0.1"].message and "cell 2" in rows["0.1"].message
+    assert "dpgcore.checks.gradcheck" in rows["0.1"].message and "cell 2" in rows["0.1"].message
 
 
 def test_tampering_after_the_last_check_still_marks_the_notebook(graded):

@@ -1,4 +1,7 @@
-"""dpgcore.pixels (renderer, Gaussian identities, VAE, linear probe), dpgcore.rl.pixel_envs and the checks of notebook 13."""
+"""dpgcore.pixels (renderer, Gaussian identities, VAE, linear probe) and dpgcore.rl.pixel_envs.
+
+The checks of notebook 13 are tested in tests/test_checks_extensions.py.
+"""
 
 import pickle
 
@@ -8,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from dpgcore import checks, pixels
+from dpgcore import pixels
 from dpgcore.rl import pixel_envs
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -255,122 +258,3 @@ def test_training_with_pixel_observations_records_the_observation():
     assert result.record["obs"] == "pixels"
     assert result.buffer.obs.shape[1] == pixels.HEIGHT * pixels.WIDTH + 2 and result.buffer.obs.dtype == np.float32
     assert len(result.record["eval_returns"]) == 1
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# The checks of notebook 13: right answers pass, typical wrong ones fail naming the mistake
-# ---------------------------------------------------------------------------------------------------------------
-
-
-def _kl_right(mean, log_var):
-    return 0.5 * np.sum(np.exp(log_var) + mean**2 - 1 - log_var, axis=-1)
-
-
-@pytest.mark.parametrize("wrong, text", [
-    (lambda m, lv: np.sum(np.exp(lv) + m**2 - 1 - lv, axis=-1), "twice"),
-    (lambda m, lv: 0.5 * np.mean(np.exp(lv) + m**2 - 1 - lv, axis=-1), "do not average"),
-    (lambda m, lv: 0.5 * np.sum(np.exp(0.5 * lv) + m**2 - 1 - lv, axis=-1), "variance"),
-    (lambda m, lv: 0.5 * np.sum(np.exp(lv) + m**2 - 1 + lv, axis=-1), "sign"),
-    (lambda m, lv: 0.5 * np.sum(np.exp(-lv) * (1 + m**2) - 1 + lv, axis=-1), "reverse"),
-    (lambda m, lv: 0.5 * (np.exp(lv) + m**2 - 1 - lv), "one number per distribution"),
-    (lambda m, lv: 1.234, "shape"),
-])
-def test_gaussian_kl_check_names_the_mistake(wrong, text):
-    with pytest.raises(AssertionError, match=f"Exercise 13.1.*{text}"):
-        checks.gaussian_kl(wrong)
-
-
-def test_gaussian_kl_check_passes_the_right_answer(capsys):
-    checks.gaussian_kl(_kl_right)
-    assert "Exercise 13.1 passed" in capsys.readouterr().out
-
-
-@pytest.mark.parametrize("wrong, text", [
-    (lambda m, lv, e: m + jnp.exp(lv) * e, "variance"),
-    (lambda m, lv, e: m + lv * e, "not a scale"),
-    (lambda m, lv, e: m * jnp.ones_like(e), "depend on eps"),
-    (lambda m, lv, e: np.asarray(m) + np.exp(0.5 * np.asarray(lv)) * np.asarray(e), "jax.numpy"),
-])
-def test_reparameterized_sample_check_names_the_mistake(wrong, text):
-    with pytest.raises(AssertionError, match=f"Exercise 13.2.*{text}"):
-        checks.reparameterized_sample(wrong)
-
-
-def test_reparameterized_sample_check_passes_the_right_answer(capsys):
-    checks.reparameterized_sample(lambda m, lv, e: m + jnp.exp(0.5 * lv) * e)
-    assert "Exercise 13.2 passed" in capsys.readouterr().out
-
-
-def _elbo_variant(kl_sign=-1.0, constant=True, sample=True, var_power=2, kl=True, reduce=jnp.sum):
-    def fn(params, x, eps, obs_sigma):
-        mean, log_var = pixels.encode(params, x)
-        z = mean + jnp.exp(0.5 * log_var) * eps if sample else mean
-        recon = pixels.decode(params, z)
-        log_lik = reduce(-0.5 * (x - recon) ** 2 / obs_sigma**var_power - constant * jnp.log(obs_sigma * jnp.sqrt(2 * jnp.pi)), axis=-1)
-        return log_lik + kl_sign * kl * pixels.gaussian_kl(mean, log_var)
-    return fn
-
-
-@pytest.mark.parametrize("kwargs, text", [
-    ({"kl_sign": 1.0}, "added the KL"),
-    ({"constant": False}, "normalising constant"),
-    ({"sample": False}, "decoded the mean"),
-    ({"var_power": 1}, "variance"),
-    ({"kl": False}, "KL term is missing"),
-    ({"reduce": jnp.mean}, "averaged over the pixels"),
-])
-def test_elbo_check_names_the_mistake(kwargs, text):
-    with pytest.raises(AssertionError, match=f"Exercise 13.3.*{text}"):
-        checks.elbo(_elbo_variant(**kwargs))
-
-
-def test_elbo_check_passes_the_right_answer(capsys):
-    checks.elbo(_elbo_variant())
-    assert "Exercise 13.3 passed" in capsys.readouterr().out
-
-
-def _encode_variant(scale=255.0, order="C", part="mean", measurements="qvel", sample=False):
-    def fn(vae_params, qpos, qvel):
-        x = jnp.asarray(pixels.render(qpos).reshape(-1, order=order) / scale, jnp.float32)
-        mean, log_var = pixels.encode(vae_params, x)
-        z = mean if part == "mean" else log_var
-        if sample:
-            z = z + jnp.exp(0.5 * log_var) * np.random.default_rng().normal(size=z.shape)
-        if measurements is None:
-            return np.asarray(z)
-        return np.concatenate([np.asarray(z), qvel if measurements == "qvel" else qpos])
-    return fn
-
-
-@pytest.fixture(scope="module")
-def small_trained_vae():
-    frames = pixels.render(np.random.default_rng(17).uniform([-1, -0.2], [1, 0.2], size=(128, 2)))
-    return pixels.train_vae(frames, 3, 50, seed=0, hidden=16).params
-
-
-@pytest.mark.parametrize("kwargs, text", [
-    ({"scale": 1.0}, "255"),
-    ({"order": "F"}, "row by row"),
-    ({"part": "log_var"}, "log-variance"),
-    ({"measurements": "qpos"}, "velocities"),
-    ({"measurements": None}, "Append the measurements"),
-    ({"sample": True}, "deterministic"),
-])
-def test_encode_observation_check_names_the_mistake(kwargs, text, small_trained_vae):
-    with pytest.raises(AssertionError, match=f"Exercise 13.4.*{text}"):
-        checks.encode_observation(_encode_variant(**kwargs), small_trained_vae)
-
-
-def test_encode_observation_check_passes_the_right_answer(capsys, small_trained_vae):
-    checks.encode_observation(_encode_variant(), small_trained_vae)
-    assert "Exercise 13.4 passed" in capsys.readouterr().out
-
-
-def test_checks_of_notebook_13_report_an_unfinished_exercise(small_trained_vae):
-    def unfinished(*args):
-        raise NotImplementedError("Exercise 13.1")
-
-    for check, args in [(checks.gaussian_kl, ()), (checks.reparameterized_sample, ()), (checks.elbo, ()),
-                        (checks.encode_observation, (small_trained_vae,))]:
-        with pytest.raises(AssertionError, match="not done yet"):
-            check(unfinished, *args)

@@ -10,33 +10,48 @@ changes), names the mistake with ``diagnose`` from one table per exercise of
 typical wrong answers (each computed from the inputs, compared at the check's
 tolerance; one fallback text when none matches), and compares.
 
-Where each notebook's checks live:
+Where each check lives: the check of an exercise is in the check module named after the library
+module that holds the exercise's counterpart (the one its master declares beside ``points``), or its
+reference where it declares none: ``dpgcore.checks.X`` for ``dpgcore.X``. A library package whose
+checks would not fit one module (``tabular``, ``rl``) has a check package with one module per library
+module (``dpgcore.checks.tabular.mdp`` for ``dpgcore.tabular.mdp``); ``rl.agent``'s checks are two
+modules, its pieces and its whole update (``agent_update``). A test holds every check to this rule.
 
-=========================================  ============================================
+=========================================  ==================================================================
 notebook                                   check module (``dpgcore.checks.``)
-=========================================  ============================================
-00-autodiff-and-gradient-checks            ``autodiff``
-01-dpg-theorem                             ``dpg``
-02-stochastic-to-deterministic             ``gaussian``
-03-off-policy-dpg                          ``dpg``
-04-lqr                                     ``linear_quadratic``
-05-exploration-noise                       ``exploration``
-06-ddpg-inverted-pendulum                  ``deep`` (6.1-6.3), ``updates`` (6.4)
-07-td3-double-pendulum                     ``deep`` (7.1-7.4), ``updates`` (7.5)
-08-overestimation                          ``bias``
-09-search-and-mimic                        ``search_constraints``
-10-action-constraints                      ``search_constraints``
-11-distributional-critic                   ``distributional_checks``
-12-d4pg                                    ``distributional_checks``
-13-learning-from-pixels                    ``pixels_checks``
-=========================================  ============================================
+=========================================  ==================================================================
+00-autodiff-and-gradient-checks            ``gradcheck``
+01-dpg-theorem                             ``tabular.mdp`` (1.1, 1.2), ``tabular.gradient`` (1.3, 1.4)
+02-stochastic-to-deterministic             ``tabular.gaussian``
+03-off-policy-dpg                          ``tabular.offpolicy`` (3.1, 3.3), ``tabular.actor_critic`` (3.2)
+04-lqr                                     ``lqr``
+05-exploration-noise                       ``noise``
+06-ddpg-inverted-pendulum                  ``rl.agent`` (6.1-6.3), ``rl.agent_update`` (6.4)
+07-td3-double-pendulum                     ``rl.agent`` (7.1-7.4), ``rl.agent_update`` (7.5)
+08-overestimation                          ``overestimation``
+09-search-and-mimic                        ``searchmimic``
+10-action-constraints                      ``constraints``
+11-distributional-critic                   ``distributional``
+12-d4pg                                    ``rl.nstep`` (12.1), ``rl.per`` (12.2)
+13-learning-from-pixels                    ``pixels`` (13.1-13.3), ``rl.pixel_envs`` (13.4)
+=========================================  ==================================================================
 """
 
 from dpgcore.checks._base import call, call_on_copies, compare, diagnose, fail, passed
-from dpgcore.checks.autodiff import central_difference, quadratic_form_gradient, softmax_transition_jacobian
-from dpgcore.checks.bias import bias_fixed_point, clipped_double_bias, clipped_double_estimate, expected_max_of_two
-from dpgcore.checks.bias import first_order_overestimate
-from dpgcore.checks.deep import (
+from dpgcore.checks.constraints import project_reacher, reacher_lmo
+from dpgcore.checks.distributional import categorical_projection, closed_support, cramer_distance
+from dpgcore.checks.gradcheck import central_difference, quadratic_form_gradient, softmax_transition_jacobian
+from dpgcore.checks.lqr import lqr_gradient, lyapunov_fixed_point, natural_gradient_step, noisy_lqr_gradient
+from dpgcore.checks.noise import ar1_stationary_variance, euler_stationary_variance, ou_exact_step, ou_variance_after_reset
+from dpgcore.checks.overestimation import (
+    bias_fixed_point,
+    clipped_double_bias,
+    clipped_double_estimate,
+    expected_max_of_two,
+    first_order_overestimate,
+)
+from dpgcore.checks.pixels import elbo, gaussian_kl, reparameterized_sample
+from dpgcore.checks.rl.agent import (
     actor_loss,
     actor_update_steps,
     clipped_double_q_target,
@@ -45,22 +60,16 @@ from dpgcore.checks.deep import (
     td3_target,
     td_target,
 )
-from dpgcore.checks.updates import ddpg_update, td3_update
-from dpgcore.checks.gaussian import cubic_gap_constant, gaussian_expectation, gaussian_score
-from dpgcore.checks.dpg import (
-    action_value_gradient,
-    assemble_dpg,
-    compatible_weights,
-    dropped_term,
-    offpolicy_dpg,
-    state_visitation,
-    value_gradient,
-)
-from dpgcore.checks.exploration import ar1_stationary_variance, euler_stationary_variance, ou_exact_step, ou_variance_after_reset
-from dpgcore.checks.distributional_checks import categorical_projection, closed_support, cramer_distance, nstep_target, priority_weights
-from dpgcore.checks.linear_quadratic import lqr_gradient, lyapunov_fixed_point, natural_gradient_step, noisy_lqr_gradient
-from dpgcore.checks.search_constraints import mimic_loss, project_reacher, reacher_lmo, search_target
-from dpgcore.checks.pixels_checks import elbo, encode_observation, gaussian_kl, reparameterized_sample
+from dpgcore.checks.rl.agent_update import ddpg_update, td3_update
+from dpgcore.checks.rl.nstep import nstep_target
+from dpgcore.checks.rl.per import priority_weights
+from dpgcore.checks.rl.pixel_envs import encode_observation
+from dpgcore.checks.searchmimic import mimic_loss, search_target
+from dpgcore.checks.tabular.actor_critic import compatible_weights
+from dpgcore.checks.tabular.gaussian import cubic_gap_constant, gaussian_expectation, gaussian_score
+from dpgcore.checks.tabular.gradient import assemble_dpg, value_gradient
+from dpgcore.checks.tabular.mdp import action_value_gradient, state_visitation
+from dpgcore.checks.tabular.offpolicy import dropped_term, offpolicy_dpg
 
 __all__ = [
     "call",

@@ -21,10 +21,12 @@ import numpy as np
 from dpgcore.gradcheck import relative_error
 
 __all__ = [
+    "as_array",
     "call",
     "call_on_copies",
     "compare",
     "diagnose",
+    "explain_error",
     "matches",
     "passed",
     "fail",
@@ -53,10 +55,10 @@ def _translate(err: Exception) -> str | None:
         return (f"numpy raised TypeError ({text}). np.min, np.max and np.sum reduce one array along an axis, so a "
                 "second array passed to them is read as the axis; element-wise comparison of two arrays needs the "
                 "two-argument element-wise function.")
-    if isinstance(err, ValueError) and ("matmul" in text or "aligned" in text):
-        return (f"numpy raised ValueError ({text}). A matrix product met shapes that do not fit: print the shape "
-                "of each factor, compare with the shapes stated in the exercise, and check which factor needs a "
-                "transpose or which comes first.")
+    if isinstance(err, ValueError) and ("matmul" in text or "aligned" in text or "core dimension" in text):
+        return (f"numpy raised ValueError ({text}). A matrix product (or a linear solve) met shapes that do not fit: "
+                "print the shape of each factor, compare with the shapes stated in the exercise, and check which "
+                "factor needs a transpose or which comes first.")
     if isinstance(err, ValueError) and "broadcast" in text:
         return (f"numpy raised ValueError ({text}). Two arrays of incompatible shapes met element-wise: a vector "
                 "that should weight the rows of a matrix needs an extra axis, v[:, None].")
@@ -75,6 +77,21 @@ def _translate(err: Exception) -> str | None:
     if name in ("TracerArrayConversionError", "ConcretizationTypeError"):
         return (f"jax could not trace your function ({name}). Use jax.numpy (jnp) instead of numpy inside it.")
     return None
+
+
+def explain_error(kinds, fix: str, words: tuple[str, ...] = ()) -> Callable[[Exception], str | None]:
+    """An exercise's own reading of an error, the ``explain`` hook of :func:`call`.
+
+    For an error of one of ``kinds`` whose first line holds one of ``words`` (any, if none are given): "your
+    function raised NAME (its message): ``fix``"; for any other error None, and the usual translation applies.
+    """
+    def explain(err: Exception) -> str | None:
+        text = str(err).splitlines()[0] if str(err) else ""
+        if isinstance(err, kinds) and (not words or any(w in text for w in words)):
+            return f"your function raised {type(err).__name__} ({text}): {fix}"
+        return None
+
+    return explain
 
 
 def _student_line(err: Exception) -> str:
@@ -259,6 +276,17 @@ def compare(
         )
         fail(label, message)
     return worst_err
+
+
+def as_array(label: str, quantity: str, value, shape: tuple):
+    """``value`` as a float64 array of ``shape``, or the check's failure saying what came instead."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        fail(label, f"({quantity}): expected an array of numbers, got {type(value).__name__}")
+    if arr.shape != shape:
+        fail(label, f"({quantity}): shape {arr.shape}, expected {shape}")
+    return arr
 
 
 def scalar_or_none(value) -> float | None:

@@ -1,4 +1,4 @@
-"""Checks for notebook 04: the LQR gradient as a DPG, with and without exploration noise.
+"""Checks for notebook 04, over :mod:`dpgcore.lqr`: the LQR gradient as a DPG, with and without exploration noise.
 
 Every check computes its reference first, calls the student's function on
 copies of the notebook's problem and of fresh random ones (other sizes,
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from dpgcore import lqr
-from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, explain_error, passed
 
 __all__ = ["lyapunov_fixed_point", "lqr_gradient", "natural_gradient_step", "noisy_lqr_gradient"]
 
@@ -140,13 +140,10 @@ def natural_gradient_step(student_fn, prob=None, seed: int = 13) -> None:
     passed(label, worst)
 
 
-def _noise_shape_error(err):
-    """A shape error inside Exercise 4.4: most often the noise's covariance written as B^T B (m x m)."""
-    text = str(err).splitlines()[0] if str(err) else ""
-    if isinstance(err, ValueError) and ("broadcast" in text or "matmul" in text or "aligned" in text):
-        return (f"numpy raised ValueError ({text}): an m x m matrix met an n x n one. The likeliest cause: the noise's "
-                "covariance in the state written as B^T B; the noise enters through B, so it is B B^T, n x n.")
-    return None
+# a shape error inside Exercise 4.4: most often the noise's covariance written as B^T B (m x m)
+_noise_shape_error = explain_error(ValueError, "an m x m matrix met an n x n one. The likeliest cause: the noise's covariance "
+                                   "in the state written as B^T B; the noise enters through B, so it is B B^T, n x n.",
+                                   ("broadcast", "matmul", "aligned", "core dimension"))
 
 
 def noisy_lqr_gradient(student_fn, prob=None, seed: int = 14) -> None:

@@ -1,4 +1,4 @@
-"""Checks for notebook 08: overestimation.
+"""Checks for notebook 08, over :mod:`dpgcore.overestimation`: the bias of maxima of noisy estimates.
 
 References first, on copies; shapes, gamma and the number of actions drawn afresh; the
 usual mistakes named, the solution's formula never printed.
@@ -10,7 +10,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from dpgcore import overestimation
-from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, explain_error, passed
 
 __all__ = ["clipped_double_estimate", "expected_max_of_two", "bias_fixed_point", "clipped_double_bias", "first_order_overestimate"]
 
@@ -18,6 +18,12 @@ __all__ = ["clipped_double_estimate", "expected_max_of_two", "bias_fixed_point",
 FLOAT64 = 1e-12
 # expected_max is quadrature to ~1e-12 (its docstring says 1e-10 at worst)
 QUADRATURE = 1e-9
+
+
+# an IndexError inside Exercise 8.1: most often the tables indexed [action, row]
+_table_index_error = explain_error(IndexError, "the tables are (rows, actions), and an action index was used as a row or a row "
+                                   "index as an action. Pair each row with its own a*: A[np.arange(n), a_star], not "
+                                   "A[a_star, ...].")
 
 
 def clipped_double_estimate(student_fn, seed: int = 41) -> None:
@@ -29,7 +35,7 @@ def clipped_double_estimate(student_fn, seed: int = 41) -> None:
         A, B = rng.normal(size=(n, K)), rng.normal(size=(n, K))
         star, rows = np.argmax(A, axis=1), np.arange(n)
         expected = np.minimum(A[rows, star], B[rows, star])
-        yours = call_on_copies(label, student_fn, A, B, names=["A", "B"])
+        yours = call_on_copies(label, student_fn, A, B, names=["A", "B"], explain=_table_index_error)
         b_star = np.argmax(B, axis=1)
         hint = diagnose(yours, expected, [
             (np.minimum(A.max(1), B.max(1)), "You took each table's own maximum; both tables must be evaluated at the same "

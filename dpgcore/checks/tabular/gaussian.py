@@ -1,4 +1,5 @@
-"""Checks for notebook 02: the stochastic policy gradient's Gaussian pieces and its limit as sigma -> 0.
+"""Checks for notebook 02, over :mod:`dpgcore.tabular.gaussian`: the stochastic policy gradient's Gaussian pieces and
+its limit as sigma -> 0.
 
 Built like every check (:mod:`dpgcore.checks._base`): the reference first, by a route the student's
 derivation does not take (autodiff, a quadrature of another kind), then the student's function on copies,

@@ -1,4 +1,4 @@
-"""Checks for notebook 05: Ornstein-Uhlenbeck noise.
+"""Checks for notebook 05, over :mod:`dpgcore.noise`: Ornstein-Uhlenbeck noise.
 
 Every check draws its parameters afresh (so DDPG's numbers typed in as constants fail),
 computes the reference first, runs the student's function on copies, and names the

@@ -1,4 +1,6 @@
-"""Checks for notebook 13: the Gaussian KL, the reparameterised sample, the ELBO and the encoding wrapper."""
+"""Checks for notebook 13's Exercises 13.1-13.3, over :mod:`dpgcore.pixels`: the Gaussian KL, the reparameterised sample
+and the ELBO (13.4, the observation wrapper, is checked in :mod:`dpgcore.checks.rl.pixel_envs`).
+"""
 
 from __future__ import annotations
 
@@ -7,17 +9,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import pixels
-from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, matches, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, explain_error, fail, passed
 
-__all__ = ["gaussian_kl", "reparameterized_sample", "elbo", "encode_observation"]
+__all__ = ["gaussian_kl", "reparameterized_sample", "elbo"]
 
 # closed-form float64 sums of a few terms: agreement to ~1e-15; 1e-10 leaves room for summation order
 FLOAT64 = 1e-10
 # float32 networks: ~1e-6 relative; 1e-4 leaves room for summation order
 FLOAT32 = 1e-4
-# the encoder's float32 output in numpy against jax: a latent near zero is a difference of 256-term float32 sums,
-# measured at 1e-4 relative at the comparison's floor; every wrong answer named below is off by more than 1e-1
-ENCODER_FLOAT32 = 1e-3
 
 
 def gaussian_kl(student_fn, seed: int = 131) -> None:
@@ -60,7 +59,9 @@ def gaussian_kl(student_fn, seed: int = 131) -> None:
         ], FLOAT64)
         worst = max(worst, compare(label, f"KL for inputs of shape {shape}", yours, expected, FLOAT64, hint,
                                    describe=lambda i: f"distribution {i}" if i else "the value"))
-    if not matches(call_on_copies(label, student_fn, np.zeros(4), np.zeros(4)), 0.0, 1e-12):
+    at_prior = call_on_copies(label, student_fn, np.zeros(4), np.zeros(4), names=["mean", "log_var"])
+    # exactly 0 in float64 for the closed form; 1e-12 absolute for another order of the same terms
+    if not abs(float(np.sum(np.asarray(at_prior, np.float64)))) <= 1e-12:
         fail(label, "(KL): not zero for mean 0, log_var 0, where q is the standard normal itself.")
     passed(label, worst)
 
@@ -107,6 +108,13 @@ def _small_vae(seed: int, image_size: int, latent_dim: int):
     return pixels.vae_init(jax.random.key(seed), image_size, latent_dim, hidden=16)
 
 
+# a shape error inside Exercise 13.3: most often a sum left out, so a term per pixel or per latent meets one per image
+_elbo_shape_error = explain_error((ValueError, TypeError), "a term with one entry per image met one with an entry per latent "
+                                  "coordinate or per pixel. The ELBO is one number per image: sum the KL over the latent "
+                                  "axis and the log-likelihood over the pixels (axis=-1) before combining them.",
+                                  ("broadcast", "shapes"))
+
+
 def elbo(student_fn, seed: int = 133) -> None:
     r"""Exercise 13.3: ``student_fn(params, x, eps, obs_sigma)`` is the one-sample ELBO of each image (nats)."""
     label = "13.3"
@@ -117,7 +125,8 @@ def elbo(student_fn, seed: int = 133) -> None:
         x = rng.uniform(size=(n, image_size)).astype(np.float32)
         eps = rng.normal(size=(n, latent_dim)).astype(np.float32)
         expected = np.asarray(pixels.elbo(params, x.copy(), eps.copy(), obs_sigma), np.float64)
-        yours = call_on_copies(label, student_fn, params, x, eps, obs_sigma, names=["params", "x", "eps", "obs_sigma"])
+        yours = call_on_copies(label, student_fn, params, x, eps, obs_sigma, names=["params", "x", "eps", "obs_sigma"],
+                               explain=_elbo_shape_error)
         # the candidates, in float64 from the same pieces
         mean, log_var = (np.asarray(a, np.float64) for a in pixels.encode(params, x))
         z = mean + np.exp(0.5 * log_var) * eps
@@ -151,54 +160,4 @@ def elbo(student_fn, seed: int = 133) -> None:
         ], FLOAT32, pointer="Split the ELBO into the reconstruction term and the KL, and check each against its definition.")
         worst = max(worst, compare(label, f"ELBO ({n} images of {image_size} pixels, obs_sigma {obs_sigma:.3g})", yours,
                                    expected, FLOAT32, hint, describe=lambda i: f"image {i[0]}"))
-    passed(label, worst)
-
-
-def encode_observation(student_fn, vae_params, seed: int = 134) -> None:
-    r"""Exercise 13.4: ``student_fn(vae_params, qpos, qvel)`` is the wrapped observation ``[encoder mean of the frame, qvel]``.
-
-    Checked with the notebook's VAE and with a fresh random one, on fresh joint states.
-    """
-    label = "13.4"
-    rng = np.random.default_rng(seed)
-    latent_dim = int(np.shape(vae_params.decoder[0][0])[0])
-    fresh = pixels.vae_init(jax.random.key(seed), pixels.HEIGHT * pixels.WIDTH, latent_dim + 1, hidden=32)
-    worst = 0.0
-    for params in (vae_params, fresh):
-        host = pixels.host_vae(params)
-        for _ in range(3):
-            qpos = rng.uniform([-0.9, -0.2], [0.9, 0.2])
-            qvel = rng.normal(size=2)
-            image = pixels.render(qpos)
-            expected = np.concatenate([pixels.encode_numpy(host, pixels.frames_to_inputs(image)), qvel])
-            yours = call_on_copies(label, student_fn, params, qpos, qvel, names=["vae_params", "qpos", "qvel"])
-            k = np.shape(host.decoder[0][0])[0]
-            out = lambda x: np.asarray(pixels._mlp_apply(host.encoder, np.asarray(x, np.float32), xp=np), np.float64)  # noqa: E731
-            flat = image.reshape(-1)
-            hint = diagnose(yours, expected, [
-                (lambda: np.concatenate([out(flat)[:k], qvel]), "The VAE was trained on pixels in [0, 1]: divide the uint8 "
-                                                                "frame by 255."),
-                (lambda: np.concatenate([out(image.T.reshape(-1) / 255.0)[:k], qvel]),
-                 "Flatten the frame row by row (image.reshape(-1)), as in training: yours went column by column."),
-                (lambda: np.concatenate([out(flat / 255.0)[k:], qvel]), "You took the log-variance half of the encoder's "
-                                                                        "output: the mean comes first."),
-                (lambda: np.concatenate([out(flat / 255.0)[:k], qpos]),
-                 "The measurements are the velocities qvel: the frame already shows the positions."),
-                (lambda: np.concatenate([qvel, out(flat / 255.0)[:k]]), "The order is the latent mean first, then qvel."),
-                (lambda: np.concatenate([out(flat / 255.0)[:k], qpos, qvel]), "Only the velocities are appended: the frame "
-                                                                              "already shows the positions."),
-                (lambda: np.concatenate([out(flat / 255.0), qvel]), "You kept the whole encoder output: the observation uses "
-                                                                    "its first half, the mean."),
-                (lambda: np.concatenate([out(flat / 127.5 - 1.0)[:k], qvel]), "The VAE was trained on pixels in [0, 1]: "
-                                                                               "divide the uint8 frame by 255."),
-                (lambda: out(flat / 255.0)[:k], "Append the measurements qvel: a single frame cannot show velocities."),
-            ], ENCODER_FLOAT32, pointer="Render the frame from qpos, scale it as the VAE saw it in training, encode, and "
-                                        "append the measurements.")
-            if np.shape(yours) == expected.shape:
-                again = call_on_copies(label, student_fn, params, qpos, qvel, names=["vae_params", "qpos", "qvel"])
-                if not matches(yours, again, 1e-9):
-                    fail(label, "(observation): two calls with the same qpos and qvel gave different observations. The agent "
-                                "needs a deterministic encoding: use the encoder's mean, not a sample of z.")
-            worst = max(worst, compare(label, f"observation at qpos {np.round(qpos, 3)}", yours, expected, ENCODER_FLOAT32, hint,
-                                       describe=lambda i: (f"latent coordinate {i[0]}" if i[0] < k else f"measurement {i[0] - k}")))
     passed(label, worst)

@@ -1,4 +1,5 @@
-"""Checks for notebooks 06 and 07: DDPG's and TD3's pieces.
+"""Checks for notebooks 06 and 07, over :mod:`dpgcore.rl.agent`: DDPG's and TD3's pieces (their whole updates, Exercises
+6.4 and 7.5, are in :mod:`dpgcore.checks.rl.agent_update`).
 
 Each check computes its reference with :mod:`dpgcore.rl.agent` (or a plain numpy line)
 before the student's function runs, on copies; it varies what a student could type in
@@ -12,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, matches, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, passed
 from dpgcore.rl import agent as agent_lib
 from dpgcore.rl import networks
 from dpgcore.rl.replay import Batch
@@ -156,9 +157,8 @@ def polyak_update(student_fn, seed: int = 33) -> None:
         yours = call_on_copies(label, student_fn, target, online, tau, names=["target", "online", "tau"])
         leaves_y, leaves_e = jax.tree_util.tree_leaves(yours), jax.tree_util.tree_leaves(expected)
         if jax.tree_util.tree_structure(yours) != jax.tree_util.tree_structure(expected):
-            same_values = matches(leaves_y, leaves_e)
-            what = "the right values in the wrong pytree structure" if same_values else f"{len(leaves_y)} arrays in another structure"
-            fail(label, f"(Polyak update): you returned {what}: {jax.tree_util.tree_structure(yours)}; expected the same nesting "
+            fail(label, f"(Polyak update): you returned {len(leaves_y)} arrays in the wrong pytree structure, "
+                        f"{jax.tree_util.tree_structure(yours)}; expected the same nesting "
                         f"as target, {jax.tree_util.tree_structure(expected)}. Map over the two pytrees leaf by leaf "
                         "(jax.tree_util has a function for this) instead of collecting the leaves in a list.")
         hint = diagnose(yours, expected, [

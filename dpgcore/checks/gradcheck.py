@@ -1,4 +1,4 @@
-"""Checks for notebook 00: finite differences and hand-derived gradients.
+"""Checks for notebook 00, over :mod:`dpgcore.gradcheck`: finite differences and hand-derived gradients.
 
 Every check computes its reference first, calls the student's function on
 copies of fresh random inputs, and names the typical mistake it recognises;
@@ -117,6 +117,10 @@ def softmax_transition_jacobian(student_fn, seed: int = 0) -> None:
         p = _softmax(W @ a + c)
         dp_dz = np.diag(p) - np.outer(p, p)
         yours = call_on_copies(label, student_fn, W, c, a, names=["W", "c", "a"])
+        pointer = "Derive dp_j/dz_k in two cases and chain with dz/da (Hints 1 and 2)."
+        sums = np.sum(yours, axis=0) if np.shape(yours) == (n, m) else np.zeros(1)
+        if np.all(np.isfinite(sums)) and np.max(np.abs(sums)) > 1e-9:  # a property every answer has, not a mistake
+            pointer += " Test in your head: the columns must sum to 0, since p sums to 1 for every a."
         hint = diagnose(yours, expected, [
             (np.diag(p) @ W, "You kept only the j = k case: every probability also depends on every other logit, "
                              "through the normaliser (the j != k case of Hint 1)."),
@@ -131,10 +135,11 @@ def softmax_transition_jacobian(student_fn, seed: int = 0) -> None:
             ((np.eye(n) - np.outer(p, np.ones(n))) @ W, "You differentiated log p instead of p: multiply by p_j (the "
                                                         "softmax's derivative is p_j (delta_jk - p_k))."),
             (lambda: (np.diag(p) - np.outer(p, p)) @ W * 2, "Off by a factor 2: p_j (delta_jk - p_k) has no 2."),
-        ], 1e-9, pointer="Derive dp_j/dz_k in two cases and chain with dz/da (Hints 1 and 2). ")
-        if np.shape(yours) == (n, m) and np.all(np.isfinite(yours)) and not np.allclose(np.sum(yours, axis=0), 0.0, atol=1e-9):
-            hint += " Test in your head: the columns must sum to 0, since p sums to 1 for every a."
-        if offset:
+        ], 1e-9, pointer=pointer)
+        if offset and not np.all(np.isfinite(yours)):  # an overflow, not a wrong formula: say so instead of the fallback
+            hint = ("This case has logits near 800 and yours is not finite: exp overflowed. Subtract the largest logit "
+                    "before exponentiating (softmax does not change).")
+        elif offset:
             hint += (" This case has logits near 800: if exp overflowed, subtract the largest logit before "
                      "exponentiating (softmax does not change).")
         worst = max(worst, compare(label, f"d p / d a for n = {n} states, m = {m}" + (", logits near 800" if offset else ""),

@@ -1,27 +1,18 @@
-"""Checks for notebooks 11 (the distributional critic) and 12 (D4PG)."""
+"""Checks for notebook 11 (the distributional critic), over :mod:`dpgcore.distributional`: the categorical projection,
+the Cramér distance and the closed support.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from dpgcore import distributional
-from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, passed
-from dpgcore.rl import nstep, per
+from dpgcore.checks._base import as_array, call_on_copies, compare, diagnose, explain_error, fail, passed
 
-__all__ = ["categorical_projection", "cramer_distance", "closed_support", "nstep_target", "priority_weights"]
+__all__ = ["categorical_projection", "cramer_distance", "closed_support"]
 
 # float64 sums of a few dozen terms: rounding ~1e-15; 1e-10 leaves room for another summation order
 FLOAT64 = 1e-10
-
-
-def _as_array(label, quantity, value, shape):
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        fail(label, f"({quantity}): expected an array of numbers, got {type(value).__name__}")
-    if arr.shape != shape:
-        fail(label, f"({quantity}): shape {arr.shape}, expected {shape}")
-    return arr
 
 
 def _projection_cases(rng):
@@ -79,13 +70,11 @@ def _projection_pointer(yours, atoms, probs, support):
     return "A projection keeps all the mass and, inside the support, the mean."
 
 
-def _projection_error(err):
-    """What an IndexError inside a projection most likely means."""
-    if isinstance(err, IndexError):
-        return (f"your function raised IndexError ({str(err).splitlines()[0]}): an atom's index ran past the support's "
-                "ends. Either the atom spacing is off (K atoms are K - 1 gaps apart) or an atom outside [v_min, v_max] was "
-                "not moved to the nearest end first.")
-    return None
+# an IndexError inside a categorical projection
+_projection_error = explain_error(IndexError, "an atom's index ran past the support's ends. An atom at v_max (or moved there) "
+                                  "has no upper neighbour: give it all its mass, or cap the upper index at K - 1. Otherwise "
+                                  "the atom spacing is off (K atoms are K - 1 gaps apart) or an atom outside [v_min, v_max] "
+                                  "was not moved to the nearest end first.")
 
 
 def categorical_projection(student_fn, seed: int = 111) -> None:
@@ -95,12 +84,20 @@ def categorical_projection(student_fn, seed: int = 111) -> None:
     worst = 0.0
     for name, atoms, probs, support in _projection_cases(rng):
         expected = np.asarray(distributional.categorical_projection(atoms, probs, support))
-        yours = _as_array(label, f"projection, {name}", call_on_copies(label, student_fn, atoms, probs, support,
+        yours = as_array(label, f"projection, {name}", call_on_copies(label, student_fn, atoms, probs, support,
                                                                           names=["atoms", "probs", "support"],
                                                                           explain=_projection_error), support.shape)
         K = len(support)
         v = lambda **switches: (lambda: _projection_variant(atoms, probs, support, **switches))  # noqa: E731
+        hat = lambda x, p, dz: p @ np.maximum(0.0, 1.0 - np.abs(x[:, None] - support[None, :]) / dz)  # noqa: E731
+        width = support[-1] - support[0]
         hint = diagnose(yours, expected, [
+            (lambda: hat(atoms, probs, width / (K - 1)), "Your projection loses the mass of atoms outside the support: move "
+                                                         "them to the nearest end first."),
+            (lambda: hat(np.clip(atoms, support[0], support[-1]), probs, width / K),
+             f"You divided the support's width by K = {K}: K atoms are K - 1 gaps apart."),
+            (lambda: hat(np.clip(atoms, support[0], support[-1]), np.ones_like(probs), width / (K - 1)),
+             "You gave every atom the mass 1: weight each atom by its probability probs[j]."),
             (v(floor_ceil=True), "Your projection loses exactly the mass of the atoms that land on a support point: with a "
                                  "lower and an upper neighbour found by floor and ceil, both get weight 0 when they coincide."),
             (v(clip=False), "Your projection loses the mass of atoms outside the support: move them to the nearest end first."),
@@ -165,11 +162,13 @@ def closed_support(student_fn, seed: int = 113) -> None:
     label = "11.3"
     rng = np.random.default_rng(seed)
     worst = 0.0
-    for _ in range(4):
+    for trial in range(4):
         r = rng.normal(size=int(rng.integers(3, 10))) * rng.uniform(0.5, 3) + rng.normal()
+        # rewards of one sign too (a task that pays for staying alive, one that only costs): there 0 is no end
+        r = {1: np.abs(r) + 0.1, 2: -np.abs(r) - 0.1}.get(trial, r)
         gamma = float(rng.uniform(0.5, 0.99))
         expected = np.asarray(distributional.closed_support_bounds(r, gamma))
-        yours = _as_array(label, "(v_min, v_max)", call_on_copies(label, student_fn, r, gamma, names=["rewards", "gamma"]), (2,))
+        yours = as_array(label, "(v_min, v_max)", call_on_copies(label, student_fn, r, gamma, names=["rewards", "gamma"]), (2,))
         lo, hi = r.min(), r.max()
         hint = diagnose(yours, expected, [
             (np.array([lo, hi]), "[min r, max r] holds one reward; a return adds up discounted rewards. Which x does "
@@ -191,108 +190,4 @@ def closed_support(student_fn, seed: int = 113) -> None:
         ], FLOAT64)
         worst = max(worst, compare(label, f"(v_min, v_max) at gamma = {gamma:.3f}", yours, expected, FLOAT64, hint,
                                    describe=lambda i: "v_min" if i[0] == 0 else "v_max"))
-    passed(label, worst)
-
-
-def _stream(rng, T):
-    term = rng.random(T) < 0.08
-    trunc = (rng.random(T) < 0.08) & ~term
-    return rng.normal(size=T), term, trunc, rng.normal(size=T) * 5
-
-
-def nstep_target(student_fn, seed: int = 121) -> None:
-    """Exercise 12.1: ``student_fn(rewards, terminated, truncated, next_values, gamma, n)`` is the n-step target, ``(T,)``."""
-    label = "12.1"
-    rng = np.random.default_rng(seed)
-    worst = 0.0
-    for T, n in ((40, 3), (60, 5), (25, 1), (30, 8)):
-        r, term, trunc, v = _stream(rng, T)
-        gamma = float(rng.uniform(0.8, 0.99))
-        expected = nstep.nstep_targets(r, term, trunc, v, gamma, n)
-        yours = _as_array(label, f"n-step targets, n = {n}", call_on_copies(
-            label, student_fn, r, term, trunc, v, gamma, n,
-            names=["rewards", "terminated", "truncated", "next_values", "gamma", "n"]), (T,))
-        w = lambda **switches: (lambda: _nstep_variant(r, term, trunc, v, gamma, n, **switches))  # noqa: E731
-        hint = diagnose(yours, expected, [
-            (w(stop_at_trunc=False), "Your windows run past a truncation into the next episode; a window must stop at any "
-                                     "episode end."),
-            (w(bootstrap_trunc=False), "You stop bootstrapping at truncations: a time limit ends the window, but the state it "
-                                       "reached still has a value."),
-            (w(bootstrap_term=True), "You bootstrap after a termination: a terminal state has no future value."),
-            (w(stop_at_term=False, stop_at_trunc=False), "Your windows run past episode ends into the next episode; a window "
-                                                         "must stop at any episode end."),
-            (w(gamma_n=True), "A window cut short after m < n steps bootstraps with the discount of the m steps it took."),
-            (w(extra=1), "Your windows hold n + 1 rewards: an n-step target sums n rewards, then bootstraps."),
-            (w(extra=-1), "Your windows hold n - 1 rewards: an n-step target sums n rewards, then bootstraps."),
-            (w(reward_discount=False), "The rewards inside the window are discounted too: reward k counts gamma^k times."),
-            (w(boot_power=-1), "The bootstrap is discounted once less than it should be: after m rewards it counts gamma^m times."),
-            (w(boot_power=1), "The bootstrap is discounted once more than it should be: after m rewards it counts gamma^m times."),
-            (w(value_index=1), "You bootstrapped from the value one step past the window's end: next_values[t] is already "
-                               "the value of the state after step t."),
-            (w(gamma=0.99), "You typed in gamma = 0.99: use the gamma argument."),
-        ], FLOAT64)
-        worst = max(worst, compare(label, f"n-step targets, n = {n}, gamma = {gamma:.3f}", yours, expected, FLOAT64, hint,
-                                   describe=lambda i, a=term, b=trunc: f"t = {i[0]} (terminated {int(a[i[0]])}, truncated {int(b[i[0]])})"))
-    passed(label, worst)
-
-
-def _nstep_variant(r, term, trunc, v, gamma, n, stop_at_term=True, stop_at_trunc=True, bootstrap_trunc=True,
-                   bootstrap_term=False, gamma_n=False, extra=0, reward_discount=True, boot_power=0, value_index=0):
-    """n-step targets as a student writes them, with a switch for each typical mistake (all off: right)."""
-    T = len(r)
-    out = np.empty(T)
-    length = max(n + extra, 1)
-    for t in range(T):
-        total, k = 0.0, 0
-        while True:
-            total += (gamma**k if reward_discount else 1.0) * r[t + k]
-            k += 1
-            last = t + k - 1
-            if (stop_at_term and term[last]) or (stop_at_trunc and trunc[last]) or k == length or t + k == T:
-                break
-        stop = term[last] or (trunc[last] and not bootstrap_trunc)
-        value = 0.0 if stop and not (bootstrap_term and term[last]) else v[min(last + value_index, T - 1)]
-        out[t] = total + gamma ** ((length if gamma_n else k) + boot_power) * value
-    return out
-
-
-def _gamma_n_variant(r, term, trunc, v, gamma, n, t):
-    """The target at ``t`` when every window bootstraps with gamma^n, cut short or not (a typical mistake)."""
-    return _nstep_variant(r, term, trunc, v, gamma, n, gamma_n=True)[t]
-
-
-def priority_weights(student_fn, seed: int = 122) -> None:
-    """Exercise 12.2: ``student_fn(priorities, alpha, beta)`` is the normalised importance weights, ``(N,)``."""
-    label = "12.2"
-    rng = np.random.default_rng(seed)
-    worst = 0.0
-    for N, alpha, beta in ((20, 0.6, 0.4), (50, float(rng.uniform(0.2, 1)), 1.0), (7, float(rng.uniform(0.2, 1)), float(rng.uniform(0.1, 0.9)))):
-        p = rng.exponential(size=N) + 1e-3
-        P = p**alpha / np.sum(p**alpha)
-        expected = per.importance_weights(P, N, beta)
-        yours = _as_array(label, f"weights, N = {N}", call_on_copies(label, student_fn, p, alpha, beta,
-                                                                       names=["priorities", "alpha", "beta"]), (N,))
-        w_raw = (N * P) ** (-beta)
-        P1 = p / p.sum()
-        hint = diagnose(yours, expected, [
-            (w_raw, "Normalise so that the largest weight is 1: the weights should only ever shrink an update."),
-            (w_raw / w_raw.sum(), "Normalise by the largest weight, not by the sum."),
-            (w_raw / w_raw.min(), "You normalised by the smallest weight, so the weights grow an update: divide by the "
-                                  "largest, so that every weight is at most 1."),
-            (w_raw / w_raw.mean(), "Normalise by the largest weight, not by the mean."),
-            (per.importance_weights(P1, N, beta), "The sampling probabilities use the priorities raised to alpha."),
-            ((N * P) ** beta / np.max((N * P) ** beta), "Frequently drawn transitions must count less, not more: check the "
-                                                        "sign of the exponent."),
-            ((N * P) ** -alpha / np.max((N * P) ** -alpha), "The weights' exponent is beta; alpha shapes the sampling "
-                                                            "probabilities."),
-            (lambda: per.importance_weights((p**beta) / (p**beta).sum(), N, alpha), "You swapped alpha and beta: alpha "
-                                                                                   "shapes the sampling, beta corrects it."),
-            (1 / (N * P) / np.max(1 / (N * P)), "The exponent beta is missing: the correction is (N P)^(-beta), "
-                                                "annealed towards 1."),
-            (p ** (-beta) / np.max(p ** (-beta)), "You used the raw priorities where the sampling probabilities (raised to "
-                                                  "alpha and normalised) belong."),
-            (P ** (-beta), "Normalise so that the largest weight is 1 (and the weights use N P, not P)."),
-        ], FLOAT64)
-        worst = max(worst, compare(label, f"importance weights, N = {N}, alpha = {alpha:.2f}, beta = {beta:.2f}", yours, expected,
-                                   FLOAT64, hint, describe=lambda i: f"transition {i[0]}"))
     passed(label, worst)

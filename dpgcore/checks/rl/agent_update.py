@@ -1,4 +1,6 @@
-"""Checks for the whole updates of notebooks 06 and 07: DDPG's (Exercise 6.4) and TD3's (Exercise 7.5).
+"""Checks for the whole updates of notebooks 06 and 07, over :func:`dpgcore.rl.agent.update`: DDPG's (Exercise 6.4) and
+TD3's (Exercise 7.5). Their pieces are checked in :mod:`dpgcore.checks.rl.agent`; the whole update is its own module
+(together they would pass the layout's line limit).
 
 The reference is :func:`dpgcore.rl.agent.update` itself, run before the student's function on random agents
 whose target networks differ from the online ones and whose Adam moments are not fresh (so a step through
@@ -139,8 +141,7 @@ def _compare_states(label, what, yours, expected, before, candidates) -> float:
                                  jax.tree_util.tree_leaves(b_part)):
             where = f"{name}{path}"
             if not jnp.issubdtype(jnp.asarray(e).dtype, jnp.floating):  # step and Adam's count: integers
-                if np.asarray(y).shape != np.asarray(e).shape or not np.array_equal(np.asarray(y), np.asarray(e)):
-                    fail(label, f"({what}, {where}): yours {np.asarray(y)}, expected {np.asarray(e)}. {hint}")
+                compare(label, f"{what}, {where}", np.asarray(y), np.asarray(e), 0.0, hint)  # counts: exactly
                 continue
             change_y = np.asarray(y, np.float64) - np.asarray(b, np.float64) if np.shape(y) == np.shape(b) else np.asarray(y)
             worst = max(worst, compare(label, f"{what}, {where}, its change in this update", change_y,

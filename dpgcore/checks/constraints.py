@@ -1,141 +1,25 @@
-"""Checks for notebooks 09 (Search & Mimic) and 10 (action constraints)."""
+"""Checks for notebook 10 (action constraints), over :mod:`dpgcore.constraints`: the projection onto the Reacher set
+and Frank-Wolfe's linear step.
+
+Each point is drawn so that its answer lands in a chosen region of the set (inside, beyond a slab face, beyond an arc,
+in a corner's wedge), for the deck's set and two others; a mistake is named only if it explains every answer the
+student gave for that set (:func:`dpgcore.checks._base.diagnose`).
+"""
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from dpgcore import constraints, searchmimic
-from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, passed
-from dpgcore.rl import networks
+from dpgcore import constraints
+from dpgcore.checks._base import call_on_copies, diagnose, explain_error, fail, passed
 
-__all__ = ["search_target", "mimic_loss", "project_reacher", "reacher_lmo"]
+__all__ = ["project_reacher", "reacher_lmo"]
 
 # float64 throughout: the references and the student's code differ by rounding only
 EXACT = 1e-10
 
 # the deck's set and two others, so hard-coded 0.1 and 0.02 do not pass (each needs slab^2 < 2 radius2)
 _SETS = ((0.1, 0.02), (0.2, 0.05), (0.05, 0.004))
-
-
-def _nets(seed, obs_dim, action_dim, hidden=(16, 16)):
-    k1, k2 = jax.random.split(jax.random.key(seed))
-    to64 = lambda tree: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), tree)
-    actor = to64(networks.actor_init(k1, obs_dim, action_dim, hidden))
-    critic = to64(networks.critic_init(k2, obs_dim, action_dim, hidden))
-    # raw outputs spread over +-0.4 reach every region of the Reacher sets above
-    actor_fn = lambda p, o: 0.4 * jnp.tanh(4.0 * networks.mlp_apply(p, o))
-    critic_fn = lambda p, o, a: networks.critic_apply(p, o, a)[0]
-    return actor, critic, actor_fn, critic_fn
-
-
-def _rows(i):
-    return f"state {i[0]}, component {i[1]}"
-
-
-def search_target(student_fn, seed: int = 91) -> None:
-    """Exercise 9.1: ``student_fn(actor_fn, critic_fn, obs, eta, project=None)`` is the fixed search target ``(B, m)``.
-
-    ``actor_fn(obs) -> (B, m)`` raw outputs, ``critic_fn(obs, actions) -> (B,)``; with ``project``, the
-    action is the projected raw output and the target is projected too. Checked on fresh float64
-    networks, for several ``eta``, without and with the Reacher projection, and for the stop-gradient.
-    """
-    label = "9.1"
-    rng = np.random.default_rng(seed)
-    worst = 0.0
-    cases = [(None, 0.3, 3, 2), (None, 0.05, 4, 1), (lambda a: constraints.project_reacher(a), 0.4, 3, 2)]
-    for trial, (project, eta, obs_dim, action_dim) in enumerate(cases):
-        actor, critic, actor_fn, critic_fn = _nets(seed + trial, obs_dim, action_dim)
-        obs = jnp.asarray(rng.normal(size=(48, obs_dim)))
-        a_fn = lambda o, p=actor: actor_fn(p, o)
-        q_fn = lambda o, a: critic_fn(critic, o, a)
-        expected = np.asarray(searchmimic.search_targets(actor, critic, obs, eta, actor_fn, critic_fn, project))
-        yours = call_on_copies(label, student_fn, a_fn, q_fn, obs, eta, project,
-                               names=["actor_fn", "critic_fn", "obs", "eta", "project"])
-        where = "with the Reacher projection" if project else f"without projection, eta = {eta}, action_dim = {action_dim}"
-        raw = np.asarray(a_fn(obs))
-        proj = (lambda a: a) if project is None else (lambda a: np.asarray(project(a)))  # noqa: E731
-        act = proj(raw)
-        slope = lambda a: np.asarray(jax.grad(lambda b: jnp.sum(q_fn(obs, b)))(jnp.asarray(a)))  # noqa: E731
-        dqda = slope(act)
-        B = obs.shape[0]
-        hint = diagnose(yours, expected, [
-            (lambda: proj(act - eta * dqda), "You stepped against the gradient: the search climbs Q, it does not descend it."),
-            (lambda: proj(act + dqda), "The step has no eta: scale the action gradient by the step size eta."),
-            (act, "Your target is the policy's own action: add the search step along grad_a Q."),
-            (lambda: proj(act + eta * dqda / B), f"Your step is {B} times too small: you differentiated the batch MEAN of Q, "
-                                                 "which divides each state's slope by the batch size; differentiate the sum."),
-            (lambda: proj(act + 2 * eta * dqda), "Your step is twice eta: the search step is eta times the action gradient."),
-            (lambda: proj(act + eta**2 * dqda), "The step is eta times the action gradient, not eta^2."),
-            (lambda: act + eta * dqda, "Your target leaves the allowed set: project it back (project(...)) after the search step."),
-            (lambda: proj(raw + eta * dqda), "Start the step from the projected action project(actor_fn(obs)), the action "
-                                             "the critic judged."),
-            (lambda: proj(act + eta * slope(raw)), "Evaluate grad_a Q at the projected action, not at the raw output."),
-            (lambda: raw + eta * slope(raw), "You searched from the raw output and did not project: start from the projected "
-                                             "action, the one the critic judged, and project the result."),
-        ], EXACT, pointer="Start from the policy's action, take one search step along grad_a Q there, and keep the result "
-                          "fixed (Hint 1).")
-        worst = max(worst, compare(label, f"search target {where}", yours, expected, EXACT, hint, describe=_rows))
-        grads = None
-        try:
-            grads = jax.grad(lambda p: jnp.sum(jnp.asarray(student_fn(lambda o: actor_fn(p, o), q_fn, obs, eta, project))))(actor)
-        except Exception:  # numpy inside: nothing flows back, which is what a fixed target needs
-            pass
-        if grads is not None and any(np.any(np.asarray(g) != 0) for g in jax.tree_util.tree_leaves(grads)):
-            fail(label, "(search target): a gradient flows from your target back into the actor's parameters. The target is "
-                        "data for the regression: wrap it in jax.lax.stop_gradient.")
-    passed(label, worst)
-
-
-def mimic_loss(student_fn, seed: int = 92) -> None:
-    r"""Exercise 9.2: ``student_fn(actor_fn, obs, targets)`` is the mimic loss (a scalar).
-
-    Also checks, on fresh float64 networks, the identity
-    :math:`\nabla_\theta L(\bar\theta) = -2\eta\,\nabla_\theta \frac{1}{|B|}\sum_s Q(s, \mu_\theta(s))` to 1e-10.
-    """
-    label = "9.2"
-    rng = np.random.default_rng(seed)
-    worst = 0.0
-    for trial, (eta, obs_dim, action_dim, batch) in enumerate(((0.2, 3, 3, 40), (1.5, 5, 2, 17))):
-        actor, critic, actor_fn, critic_fn = _nets(seed + trial, obs_dim, action_dim)
-        obs = jnp.asarray(rng.normal(size=(batch, obs_dim)))
-        targets = searchmimic.search_targets(actor, critic, obs, eta, actor_fn, critic_fn)
-        expected = float(searchmimic.mimic_loss(actor, obs, targets, actor_fn))
-        ddpg = jax.grad(searchmimic.ddpg_loss)(actor, critic, obs, actor_fn, critic_fn)
-        expected_grad = jax.tree_util.tree_map(lambda g: 2 * eta * g, ddpg)
-        value = call_on_copies(label, student_fn, lambda o, p=actor: actor_fn(p, o), obs, targets,
-                               names=["actor_fn", "obs", "targets"])
-        diff = np.asarray(actor_fn(actor, obs)) - np.asarray(targets)
-        sq = np.sum(diff**2, axis=1)
-        hint = diagnose(value, expected, [
-            (expected / action_dim, "You averaged over the action dimensions too: sum the squared error over the action's "
-                                    "components, then average over states."),
-            (expected / 2, "Your loss is half the mimic loss (the 1/2 of rlax's dpg_loss): drop it, so the gradient is "
-                           "-2 eta times DDPG's."),
-            (expected * batch, "You summed over the batch: average over the states instead."),
-            (np.mean(np.sqrt(sq)), "You averaged the distances, not the squared distances: the loss squares the error."),
-            (np.sqrt(np.mean(sq)), "You took the square root: the mimic loss is the mean squared distance."),
-            (np.mean(np.sum(np.abs(diff), axis=1)), "You used the absolute error: the mimic loss squares it."),
-            (float(np.sum(np.mean(diff, axis=0) ** 2)), "You averaged the errors before squaring: square each state's "
-                                                        "error first, then average."),
-            (-expected, "The sign is flipped: a loss to minimise is the squared distance itself."),
-            (np.mean(np.sum((np.asarray(actor_fn(actor, obs)) ** 2 - np.asarray(targets) ** 2), axis=1)),
-             "You subtracted the squares: square the difference between output and target."),
-        ], EXACT, pointer="The loss is a squared distance between the raw output and its target per state, averaged over "
-                          "the batch.")
-        worst = max(worst, compare(label, f"mimic loss, batch {batch}, action_dim {action_dim}", value, expected, EXACT, hint))
-        try:
-            grads = jax.grad(lambda p: jnp.asarray(student_fn(lambda o: actor_fn(p, o), obs, targets)))(actor)
-        except Exception as err:
-            fail(label, f"(mimic loss gradient): jax.grad failed on your loss ({type(err).__name__}: {err}). Write it with jax.numpy "
-                        "so jax can differentiate it.")
-        leaves = zip(jax.tree_util.tree_leaves(grads), jax.tree_util.tree_leaves(expected_grad))
-        for i, (g, e) in enumerate(leaves):
-            worst = max(worst, compare(label, f"gradient at the search point against -2 eta times the DDPG gradient, leaf {i}", g, e, EXACT,
-                                       "The values agree but the gradient does not: does your loss use actor_fn(obs) itself, not a "
-                                       "detached or projected copy?"))
-    passed(label, worst)
 
 
 _WHERE = dict(zip(constraints.REGIONS, ("inside the set", "beyond a slab face", "beyond an arc", "in a corner's wedge")))
@@ -166,11 +50,13 @@ def reacher_points(rng, slab, radius2, n=60, beyond=(0.01, 0.3), arc_beyond=(0.0
     return dict(zip(constraints.REGIONS, (inside, face, arc, wedge)))  # interior, slab face, arc, corner wedge
 
 
-def _nearest(x, cands, slab, radius2, feasible_only=True):
-    """The nearest of ``cands`` to ``x`` (the feasible ones only, if asked); raises when none is feasible."""
+def _nearest(x, cands, slab, radius2, feasible_only=True, or_any=False):
+    """The nearest of ``cands`` to ``x`` (the feasible ones only, if asked, or all of them when none is and ``or_any``);
+    raises when none is feasible otherwise."""
     cands = [np.asarray(c, np.float64) for c in cands]
     if feasible_only:
-        cands = [c for c in cands if float(constraints.reacher_violation(c, slab, radius2)) <= 1e-12]
+        allowed = [c for c in cands if float(constraints.reacher_violation(c, slab, radius2)) <= 1e-12]
+        cands = allowed or (cands if or_any else [])
     return min(cands, key=lambda c: float(np.sum((c - x) ** 2)))
 
 
@@ -199,11 +85,18 @@ def _reacher_mistakes(points, slab, radius2):
     def on_all(one):
         return lambda: np.stack([one(np.asarray(x, np.float64)) for x in points])
 
+    def outside(one):  # ``one(x)`` for the points outside the set, x itself inside
+        return on_all(lambda x: one(x) if float(constraints.reacher_violation(x, slab, radius2)) > 0 else x)
+
+    forgot = "did you forget the corners? Near a corner neither the radial point nor a slab face's point is allowed."
     return [
-        (on_all(lambda x: _nearest(x, [x, R * x / np.linalg.norm(x), *faces(x)], slab, radius2, feasible_only=False)
-                if float(constraints.reacher_violation(x, slab, radius2)) > 0 else x),
-         "Your point is the nearest of x, the radial point and the slab faces, feasible or not: a candidate only counts "
-         "if it is allowed, and near the corners neither the radial point nor a face's point is; did you forget the corners?"),
+        (outside(lambda x: _nearest(x, [R * x / np.linalg.norm(x), *faces(x)], slab, radius2, feasible_only=False)),
+         "Your point is the nearest of the radial point and the slab faces' points, allowed or not: a candidate only "
+         f"counts if it is allowed; {forgot}"),
+        (outside(lambda x: _nearest(x, [R * x / np.linalg.norm(x), *faces(x)], slab, radius2, or_any=True)),
+         f"Your candidates are the radial point and the slab faces' points only, and where none is allowed you took the "
+         f"nearest anyway; {forgot}"),
+        (on_all(lambda x: x), "You returned x itself for points outside the set: the projection moves them onto it."),
         (on_all(lambda x: _slab(_ball(x, R), slab)), "You projected onto the disk and then onto the slab. That point may be "
                                                      "allowed, but it is not the nearest allowed point: projecting in turn "
                                                      "is not the projection onto the intersection (compare the distances)."),
@@ -212,11 +105,12 @@ def _reacher_mistakes(points, slab, radius2):
                                                      "is not the projection onto the intersection (compare the distances)."),
         (on_all(lambda x: constraints.project_reacher_numpy(x)), "Your answer is the projection for slab 0.1 and radius2 "
                                                                  "0.02: use the arguments slab and radius2."),
-        (on_all(lambda x: R * x / np.linalg.norm(x) if float(constraints.reacher_violation(x, slab, radius2)) > 0 else x),
+        (outside(lambda x: R * x / np.linalg.norm(x)),
          "You returned the radial point; here it violates the slab: is x in a corner's wedge?"),
         (on_all(lambda x: _ball(x, R)), "You projected onto the disk only: the slab constrains the point too."),
         (on_all(lambda x: _slab(x, slab)), "You projected onto the slab only: the disk constrains the point too."),
-        (on_all(lambda x: constraints.project_reacher_numpy(x, slab, radius2**2) if slab**2 < 2 * radius2**2 else None),
+        (on_all(lambda x: constraints.project_reacher_numpy(x, slab, radius2**2) if slab**2 < 2 * radius2**2
+                else _ball(x, radius2)),  # then the disk of radius radius2 lies inside the slab, which cuts nothing
          "radius2 is the squared radius: the disk's boundary is at distance sqrt(radius2)."),
         (on_all(lambda x: _nearest(x, [x, R * x / np.linalg.norm(x), *[x - (x.sum() - slab), x - (x.sum() + slab)],
                                        *corners], slab, radius2)),
@@ -224,20 +118,16 @@ def _reacher_mistakes(points, slab, radius2):
          "by half of it."),
         (on_all(lambda x: _nearest(x, [x, R * x / np.linalg.norm(x), *faces(x), *corners[:2]], slab, radius2)),
          "You kept only the corners on one line: the set has four, two on each face."),
-        (on_all(lambda x: x if float(constraints.reacher_violation(x, slab, radius2)) == 0 else
-                min(corners, key=lambda c: float(np.sum((c - x) ** 2)))),
+        (outside(lambda x: min(corners, key=lambda c: float(np.sum((c - x) ** 2)))),
          "You returned the nearest corner for every point outside: the nearest allowed point is a corner only when x lies "
          "in a corner's wedge."),
     ]
 
 
-def _reacher_error(err):
-    """What an empty ``min()`` inside a Reacher projection most likely means."""
-    text = str(err).splitlines()[0] if str(err) else ""
-    if isinstance(err, ValueError) and ("empty" in text or "zero-size" in text):
-        return (f"your function raised ValueError ({text}): none of your candidates was allowed for this x. Near a corner "
-                "neither the radial point nor a slab face's point is inside the set: did you forget the corners?")
-    return None
+# an empty min() inside a Reacher projection (or the linear step): no candidate survived the feasibility test
+_reacher_error = explain_error(ValueError, "none of your candidates was allowed for this x. Near a corner neither the radial "
+                               "point nor a slab face's point is inside the set: did you forget the corners?",
+                               ("empty", "zero-size"))
 
 
 def project_reacher(student_fn, seed: int = 101) -> None:
