@@ -610,3 +610,18 @@ def test_student_edition_math_is_typeset(student_served, browser_context):
     errors = page.eval_on_selector_all("mjx-merror", "els => els.map(e => e.textContent)")
     page.close()
     assert spans > 0 and rendered >= spans and not errors, (spans, rendered, errors[:5])
+
+
+def test_syllabus_gives_every_exercise_its_kind_and_minutes():
+    # each master's exercises, by label, in its syllabus row as "N.k ... (kind, ~M min)"
+    import re
+
+    _, rows = syllabus.read_syllabus(ROOT / "course" / "syllabus.md")
+    by_number = {row.number: row for row in rows}
+    for master in sorted(MASTERS.glob("*.ipynb")):
+        labels = [release.check_cell_exercise(c.source) for c in nbformat.read(master, as_version=4).cells
+                  if "check" in c.metadata.get("tags", [])]
+        text = by_number[master.name[:2]].exercises
+        for label in labels:
+            entry = re.search(rf"(?:^|; ){re.escape(label)} [^;]*?\((derive|implement|apply), ~\d+ min\)", text)
+            assert entry, f"syllabus row {master.name[:2]}: exercise {label} has no '(kind, ~N min)'"
