@@ -108,11 +108,53 @@ def test_importance_weights_restore_the_uniform_mean_in_expectation(rng):
     p = rng.exponential(size=n)
     P = p / p.sum()
     g = rng.normal(size=n)
-    w = importance_weights(P, n, beta=1.0) * np.max(1.0 / (n * P))  # undo the batch normalisation
+    w = importance_weights(P, n, beta=1.0) * np.max(1.0 / (n * P))  # undo the normalisation by the largest
     assert abs(np.sum(P * w * g) - g.mean()) < 1e-14
     w_normalised = importance_weights(P, n, beta=0.5)
     assert w_normalised.max() == 1.0 and np.all(w_normalised > 0)
     assert np.allclose(importance_weights(P, n, beta=0.0), 1.0)
+    # a few of the buffer's items, normalised by the buffer's smallest probability: the same weights
+    assert np.array_equal(importance_weights(P[:5], n, beta=0.7, min_prob=P.min()), importance_weights(P, n, beta=0.7)[:5])
+    with pytest.raises(ValueError, match="min_prob"):
+        importance_weights(P, n, beta=0.7, min_prob=2 * P.min())
+
+
+def test_the_tree_keeps_the_minimum_of_the_written_leaves_through_overwrites(rng):
+    tree = SumTree(13)
+    assert tree.minimum == np.inf
+    values = np.zeros(13)
+    for _ in range(200):
+        idx = rng.integers(0, 13, size=rng.integers(1, 6))
+        new = rng.exponential(size=idx.size) + 1e-3
+        tree.set(idx, new)
+        for i, v in zip(idx, new):  # a repeated index keeps its last value
+            values[i] = v
+        written = values[values > 0]
+        assert tree.minimum == written.min()
+
+
+def test_at_beta_one_every_item_has_the_same_frequency_times_weight():
+    # stratified draws of batches of 4 from 12 priorities spread 0.09-11 (alpha = 1): item i is drawn with
+    # frequency P(i) and weighted P_min / P(i), so frequency x mean weight is P_min for every item. 10^7
+    # draws: the least likely item is hit ~1.2e5 times, a relative standard error of 0.3%, so a 2% spread
+    # needs deviations of over 4 of them (measured 0.75%). The batch-max normalisation the library used
+    # before, tried on the same draws, is far from constant (measured max/min 31): it fails this test.
+    priorities = np.geomspace(0.09, 11, 12)
+    sampler = PrioritizedSampler(12, alpha=1.0, eps=1e-6)
+    sampler.add(np.arange(12))
+    sampler.update(np.arange(12), priorities - sampler.eps)
+    rng = np.random.default_rng(2026)
+    weighted, batch_max = np.zeros(12), np.zeros(12)
+    P = sampler.tree.leaves / sampler.tree.total
+    for _ in range(10):
+        idx, w = sampler.sample(rng, (250_000, 4), beta=1.0)
+        weighted += np.bincount(idx.ravel(), weights=w.ravel().astype(np.float64), minlength=12)
+        raw = 1.0 / (12 * P[idx])
+        batch_max += np.bincount(idx.ravel(), weights=(raw / raw.max(axis=1, keepdims=True)).ravel(), minlength=12)
+    spread = weighted.max() / weighted.min() - 1
+    assert spread <= 0.02, f"frequency x mean weight differs by {spread:.1%} across items at beta = 1"
+    assert batch_max.max() / batch_max.min() > 1.2  # the same measurement tells the batch-max normalisation apart
+    assert np.isclose(weighted.mean() / 1e7, P.min(), rtol=0.02)  # the constant is P_min (per draw)
 
 
 def test_beta_is_annealed_linearly_to_one():

@@ -5,15 +5,23 @@ Transition :math:`i` is drawn with probability :math:`P(i) = p_i^\alpha / \sum_k
 far, so it is replayed at least once soon). Sampling by priority changes the distribution the critic's loss
 is averaged over; the importance weights
 
-.. math:: w_i = \big(N\, P(i)\big)^{-\beta} \Big/ \max_{j \in \text{batch}} \big(N\, P(j)\big)^{-\beta}
+.. math:: w_i = \big(N\, P(i)\big)^{-\beta} \Big/ \max_{j \le N} \big(N\, P(j)\big)^{-\beta}
+          = \big(P(i) / P_{\min}\big)^{-\beta}
 
-undo it: at :math:`\beta = 1`, :math:`\mathbb{E}_{i \sim P}[N P(i)\cdot (N P(i))^{-1} g_i]/N = \frac1N\sum_i g_i`,
-the uniform update. They are normalised by the largest weight **in the batch** (so they only scale updates
-down) and :math:`\beta` is annealed linearly from ``beta0`` to 1 over the run.
+undo it: at :math:`\beta = 1`, item :math:`i` is drawn with frequency :math:`P(i)` and weighted
+:math:`P_{\min}/P(i)`, so every item's frequency times weight is the same constant :math:`P_{\min}`: the
+uniform update, scaled by :math:`N P_{\min} \le 1`. They are normalised by the largest weight **in the
+buffer**, that of the least likely item (a minimum kept in the tree beside the sums, as in OpenAI Baselines'
+min segment tree), so they only scale updates down. Normalising by the largest weight of the *batch*, a common
+shortcut, is not a constant factor: the batch maximum depends on which items were drawn (with the stratified
+sampler the batch's least likely item always gets weight 1), and frequency times mean weight then differs
+from item to item (measured: a factor 31 between items, 12 priorities 0.09-11, batch 4, beta = 1; ``tests/test_per.py``).
+:math:`\beta` is annealed linearly from ``beta0`` to 1 over the run.
 
-The tree holds the :math:`p_i^\alpha` at its leaves and every internal node is the sum of its two children,
-recomputed from them (never updated by differences, so no rounding drift accumulates); ``find(u)`` walks
-from the root to the leaf whose cumulative-sum interval holds ``u``, in :math:`O(\log N)`, batched over ``u``.
+The tree holds the :math:`p_i^\alpha` at its leaves and every internal node is the sum of its two children
+(and, in a second array, their minimum), recomputed from them (never updated by differences, so no rounding
+drift accumulates); ``find(u)`` walks from the root to the leaf whose cumulative-sum interval holds ``u``, in
+:math:`O(\log N)`, batched over ``u``.
 
 References:
   Schaul, Quan, Antonoglou, Silver (2016). Prioritized Experience Replay. ICLR.
@@ -32,7 +40,8 @@ class SumTree:
     ``set(idx, values)`` writes leaves (batched; a repeated index keeps its last value), ``total`` is the
     sum of all leaves, ``find(u)`` returns for each ``u`` in ``[0, total)`` the leaf ``i`` with
     ``cumsum[i-1] <= u < cumsum[i]``, the same answer as ``np.searchsorted(np.cumsum(leaves), u, "right")``.
-    Leaves of value 0 are never found.
+    Leaves of value 0 are never found. ``minimum`` is the smallest leaf written so far (a leaf never written
+    does not count: inf when none is).
     """
 
     def __init__(self, capacity: int):
@@ -42,11 +51,17 @@ class SumTree:
         self._leaf0 = 1 << max(0, (self.capacity - 1).bit_length())  # first leaf's node index (a power of 2)
         self._depth = self._leaf0.bit_length() - 1
         self._nodes = np.zeros(2 * self._leaf0, np.float64)  # node 1 is the root; node k has children 2k, 2k+1
+        self._mins = np.full(2 * self._leaf0, np.inf)  # the same tree, each node the minimum of its children
 
     @property
     def total(self) -> float:
         """The sum of all leaves."""
         return float(self._nodes[1])
+
+    @property
+    def minimum(self) -> float:
+        """The smallest leaf written so far (inf before any)."""
+        return float(self._mins[1])
 
     @property
     def leaves(self) -> np.ndarray:
@@ -67,9 +82,11 @@ class SumTree:
             raise ValueError("values must be finite and >= 0 (priorities); got NaN, inf or a negative entry")
         nodes = self._leaf0 + idx
         self._nodes[nodes] = values
-        for _ in range(self._depth):  # one level at a time: each touched parent is the sum of its children
+        self._mins[nodes] = values
+        for _ in range(self._depth):  # one level at a time: each touched parent from its children
             nodes = np.unique(nodes >> 1)
             self._nodes[nodes] = self._nodes[2 * nodes] + self._nodes[2 * nodes + 1]
+            self._mins[nodes] = np.minimum(self._mins[2 * nodes], self._mins[2 * nodes + 1])
 
     def find(self, u) -> np.ndarray:
         """Leaf indices for the points ``u`` (any shape) in ``[0, total)``."""
@@ -103,15 +120,26 @@ class SumTree:
         return idx.astype(np.int64)
 
 
-def importance_weights(probs, n_items: int, beta: float) -> np.ndarray:
-    r""":math:`w_i = (N P(i))^{-\beta}`, divided by the largest weight of the batch (``probs``'s last axis)."""
+def importance_weights(probs, n_items: int, beta: float, min_prob: float | None = None) -> np.ndarray:
+    r""":math:`w_i = (N P(i))^{-\beta}`, divided by the largest weight of the buffer, :math:`(N P_{\min})^{-\beta}`.
+
+    Args:
+      probs: the sampling probabilities :math:`P(i)` of the items whose weights are wanted (any shape).
+      n_items: :math:`N`, the number of items in the buffer.
+      beta: in [0, 1]; 1 undoes prioritized sampling exactly.
+      min_prob: :math:`P_{\min}`, the smallest probability in the buffer. None: ``probs`` holds every item's
+        probability (its last axis is the whole buffer), and its minimum is taken.
+    """
     probs = np.asarray(probs, np.float64)
     if not 0.0 <= beta <= 1.0:
         raise ValueError(f"beta must lie in [0, 1], got {beta}")
     if np.any(probs <= 0):
         raise ValueError("probs must be positive: a sampled item has positive priority")
-    w = (n_items * probs) ** (-beta)
-    return w / np.max(w, axis=-1, keepdims=True)
+    if min_prob is None:
+        min_prob = np.min(probs, axis=-1, keepdims=True)
+    elif not (0 < min_prob <= np.min(probs)):
+        raise ValueError(f"min_prob must be the buffer's smallest probability, in (0, min(probs)], got {min_prob!r}")
+    return (probs / min_prob) ** (-beta)
 
 
 def beta_schedule(step: int, total_steps: int, beta0: float) -> float:
@@ -125,7 +153,7 @@ class PrioritizedSampler:
 
     ``add(idx)`` gives new slots the maximum priority so far; ``sample(rng, shape, beta)`` draws stratified
     indices (one uniform per equal slice of ``[0, total)``, as Schaul et al. do) and returns them with
-    their batch-normalised importance weights; ``update(idx, td_errors)`` writes back
+    their importance weights, normalised by the buffer's largest weight; ``update(idx, td_errors)`` writes back
     :math:`(|\\delta| + \\epsilon)^\\alpha`.
     """
 
@@ -145,7 +173,7 @@ class PrioritizedSampler:
         self.size = min(self.tree.capacity, max(self.size, int(idx.max()) + 1))
 
     def sample(self, rng: np.random.Generator, shape, beta: float):
-        """``(idx, weights)``, both of ``shape``; the weights are normalised over the last axis."""
+        """``(idx, weights)``, both of ``shape``; the weights are normalised by the buffer's largest one."""
         shape = tuple(np.atleast_1d(shape))
         total = self.tree.total
         b = shape[-1]
@@ -153,7 +181,8 @@ class PrioritizedSampler:
         u = np.minimum(u, np.nextafter(total, 0.0))
         idx = self.tree.find(u)
         probs = self.tree.get(idx) / total
-        return idx, importance_weights(probs, self.size, beta).astype(np.float32)
+        min_prob = min(self.tree.minimum / total, float(probs.min()))  # equal up to rounding
+        return idx, importance_weights(probs, self.size, beta, min_prob).astype(np.float32)
 
     def update(self, idx, td_errors) -> None:
         priority = (np.abs(np.asarray(td_errors, np.float64)).reshape(-1) + self.eps) ** self.alpha
