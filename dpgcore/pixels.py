@@ -248,22 +248,27 @@ def pathwise_gradient_samples(df: Callable, mean, std, eps):
     return jnp.stack([slope, slope * eps], axis=-1)
 
 
-def score_function_samples(f: Callable, mean, std, eps):
+def score_function_samples(f: Callable, mean, std, eps, baseline=0.0):
     r"""Per-sample score-function (likelihood-ratio, REINFORCE) estimates of the same gradient.
 
-    .. math:: \hat g = f(z)\,\nabla_{(\mu,\sigma)}\log N(z; \mu, \sigma^2) = f(z)\,\big(\epsilon/\sigma,\; (\epsilon^2 - 1)/\sigma\big),
-        \quad z = \mu + \sigma\epsilon
+    .. math:: \hat g = \big(f(z) - b\big)\,\nabla_{(\mu,\sigma)}\log N(z; \mu, \sigma^2)
+        = \big(f(z) - b\big)\,\big(\epsilon/\sigma,\; (\epsilon^2 - 1)/\sigma\big), \quad z = \mu + \sigma\epsilon
+
+    A constant baseline :math:`b` keeps it unbiased (the score has mean 0) and changes its variance: with
+    :math:`b = f(\mu)`, :math:`f(z) - b \approx \sigma\epsilon f'(\mu)` cancels the :math:`1/\sigma` of the score.
 
     Returns:
       ``(n, 2)``: columns d/d mean, d/d std.
     """
     eps = jnp.asarray(eps)
-    value = f(mean + std * eps)
+    value = f(mean + std * eps) - baseline
     return jnp.stack([value * eps / std, value * (eps**2 - 1.0) / std], axis=-1)
 
 
-def gradient_estimator_variances(f: Callable, df: Callable, mean, std, n_nodes: int = 96) -> dict:
+def gradient_estimator_variances(f: Callable, df: Callable, mean, std, n_nodes: int = 96, baseline=0.0) -> dict:
     r"""Exact means and per-sample variances of both estimators, by Gauss-Hermite quadrature.
+
+    ``baseline`` is the score-function estimator's constant :math:`b` (:func:`score_function_samples`).
 
     Returns:
       ``{"gradient": (2,), "pathwise_variance": (2,), "score_variance": (2,)}``, components (d/d mean, d/d std).
@@ -275,7 +280,7 @@ def gradient_estimator_variances(f: Callable, df: Callable, mean, std, n_nodes: 
         return jnp.stack(first), jnp.stack(second)
 
     p1, p2 = moments(lambda e: pathwise_gradient_samples(df, mean, std, e))
-    s1, s2 = moments(lambda e: score_function_samples(f, mean, std, e))
+    s1, s2 = moments(lambda e: score_function_samples(f, mean, std, e, baseline))
     return {"gradient": p1, "pathwise_variance": p2 - p1**2, "score_mean": s1, "score_variance": s2 - s1**2}
 
 

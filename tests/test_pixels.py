@@ -157,6 +157,28 @@ def test_reparameterised_gradient_of_cos_matches_closed_form_and_its_monte_carlo
     assert np.all(np.abs(m2 - np.asarray(v["pathwise_variance"])) <= 5 * np.sqrt((m4 - m2**2) / len(eps))), m2
 
 
+def test_score_over_pathwise_variance_grows_like_sigma_to_the_minus_four_for_the_mean_unless_a_baseline():
+    # notebook 13's f; exact per-sample variances by 96-node quadrature. Without a baseline the score's variance
+    # for d/dmu grows like 1/sigma^2 while the pathwise one shrinks like sigma^2: the ratio x16 per halving (measured
+    # 16.06 from 0.025 to 0.0125); for d/dsigma x4 (4.10). With b = f(mu) the score's variance stays bounded (4.51 ->
+    # 4.45, 22.5 -> 22.2), still unbiased, and the pathwise estimator still wins (10x and 522x at sigma = 0.0125).
+    f = lambda z: jnp.sin(3 * z) + 0.5 * z**2
+    df = lambda z: 3 * jnp.cos(3 * z) + z
+    mu = 0.4
+    plain, based = {}, {}
+    for s in (0.025, 0.0125):
+        plain[s] = pixels.gradient_estimator_variances(f, df, mu, s)
+        based[s] = pixels.gradient_estimator_variances(f, df, mu, s, baseline=f(mu))
+    ratio = {s: np.asarray(plain[s]["score_variance"]) / np.asarray(plain[s]["pathwise_variance"]) for s in plain}
+    growth = ratio[0.0125] / ratio[0.025]
+    assert abs(growth[0] / 16 - 1) < 0.02 and abs(growth[1] / 4 - 1) < 0.05, growth
+    for s in based:
+        assert np.max(np.abs(np.asarray(based[s]["score_mean"]) - np.asarray(plain[s]["gradient"]))) <= 1e-12
+    bounded = np.asarray(based[0.0125]["score_variance"]) / np.asarray(based[0.025]["score_variance"])
+    assert np.all(np.abs(bounded - 1) < 0.02), bounded
+    assert np.all(np.asarray(based[0.0125]["score_variance"]) > 5 * np.asarray(plain[0.0125]["pathwise_variance"]))
+
+
 def test_elbo_is_the_log_likelihood_at_the_sample_minus_the_kl():
     rng = np.random.default_rng(14)
     params = pixels.vae_init(jax.random.key(0), 10, 3, hidden=8)
