@@ -86,6 +86,11 @@ def test_failure_claim_names_a_failure_with_an_accurate_critic():
     assert "(2 of 3), both seeds had a critic more than 25% off" in only_wild and "anyway" not in only_wild
     assert "1 of 2 seeds had a critic" in with_accurate and "1 kept a critic within 25%" in with_accurate
     assert "no failure to explain" in claims.failure_claim("DDPG", [run(SOLVED, q=STEPS, mc=STEPS)] * 2, 1000)
+    assert "reached it" not in only_wild  # the solved seed's critic was right
+    # issue 29: a solved seed as far off as the failed ones: the error then does not tell them apart
+    solved_wild = run(SOLVED, q=[10, 300, -200, 500], mc=[20, 40, 60, 70])
+    both = claims.failure_claim("DDPG", [wild, solved_wild, run(SOLVED, q=STEPS, mc=STEPS)], 1000)
+    assert "but 1 of the 2 seeds that reached it had a critic as far off too" in both and "does not by itself" in both
 
 
 def test_same_returns_claim_tells_identical_from_different_curves():

@@ -139,28 +139,37 @@ def value_gap_claim(name: str, records) -> str:
 
 
 def failure_claim(name: str, records, threshold: float, tolerance: float = 0.25) -> str:
-    """For the seeds that do not end at the threshold: did their critic leave the Monte Carlo truth?
+    """For the seeds that do not end at the threshold: did their critic leave the Monte Carlo truth, and did the others'?
 
     A seed's critic "left the truth" when at some evaluation of the second half of the run
     ``|estimate - truth| > tolerance * max(|truth|, 1)`` (the first half is skipped: every critic starts far
-    from the truth). The sentence separates failures the critic's error explains from those it does not.
+    from the truth). The sentence separates failures the critic's error explains from those it does not, and
+    counts the seeds that reached the threshold with a critic as far off: when they exist, the error does not
+    by itself tell a failure from a success.
     """
     records = _check_records(records)
     gaps = _gaps(records)
+
+    def left_the_truth(i: int) -> bool:
+        half = len(gaps[i]) // 2
+        truth = np.maximum(np.abs(np.asarray(records[i]["mc_returns"], float)), 1.0)
+        return bool(np.any(np.abs(gaps[i][half:]) > tolerance * truth[half:]))
+
     failed = [i for i, r in enumerate(records) if r["eval_returns"][-1] < threshold]
     if not failed:
         return f"{name}: {count_phrase(len(records), len(records))} end at {threshold:g} or above; no failure to explain."
-    left = []
-    for i in failed:
-        half = len(gaps[i]) // 2
-        truth = np.maximum(np.abs(np.asarray(records[i]["mc_returns"], float)), 1.0)
-        left.append(bool(np.any(np.abs(gaps[i][half:]) > tolerance * truth[half:])))
+    left = [left_the_truth(i) for i in failed]
+    solved = [i for i in range(len(records)) if i not in failed]
     k, m = sum(left), len(failed)
     text = (f"{name}: of the seeds that end below {threshold:g} ({m} of {len(records)}), {count_phrase(k, m)} had a critic "
             f"more than {tolerance:.0%} off the Monte Carlo value in the second half of the run")
     if k < m:
         text += (f"; {m - k} kept a critic within {tolerance:.0%} of it and failed anyway (an accurate value at the replay "
                  "states does not make its slope in the action right, and the actor follows the slope)")
+    j = sum(left_the_truth(i) for i in solved)
+    if k and j:
+        text += (f"; but {j} of the {len(solved)} seed{'s' * (len(solved) > 1)} that reached it had a critic as far off "
+                 "too, so here the critic's error does not by itself tell a failure from a success")
     return text + "."
 
 
