@@ -441,7 +441,11 @@ def test_math_is_typeset_with_no_raw_delimiters_left(served, browser_context, na
     rendered = page.eval_on_selector_all("mjx-container", "els => els.length")
     errors = page.eval_on_selector_all("mjx-merror", "els => els.map(e => e.textContent)")
     raw = page.evaluate(_VISIBLE_TEXT_WITH_DOLLARS)
+    # an inline formula drawn on two lines (broken at an "=") has two client rectangles
+    broken = page.eval_on_selector_all('mjx-container:not([display="true"])',
+                                       "els => els.filter(e => e.getClientRects().length > 1).map(e => e.textContent.slice(0, 40))")
     page.close()
+    assert not broken, f"{name}: inline math broken across lines: {broken[:5]}"
     assert spans > 0 and rendered >= spans, f"{name}: {spans} math elements but {rendered} typeset by MathJax"
     assert not errors, f"{name}: MathJax could not typeset {errors[:5]}"
     assert not raw, f"{name}: raw math delimiters in the text: {raw[:5]}"

@@ -280,6 +280,8 @@ a.reference.download code.download {
   font-family: inherit; font-size: inherit; font-weight: inherit; color: inherit;
   background: none; border: none; padding: 0;
 }
+/* Inline math is one unit: the browser may not break it at an "=" (MathJax 3 draws it as inline boxes). */
+mjx-container[jax="CHTML"]:not([display="true"]) { white-space: nowrap; }
 """
 
 
