@@ -202,3 +202,30 @@ def test_more_mimic_steps_and_the_projection_layer_change_the_update():
     assert 0.0 <= frac <= 1.0
     with pytest.raises(ValueError, match="actor_update must be one of"):
         agent.ddpg_config(actor_update="search")
+
+
+def test_frank_wolfe_targets_are_the_feasible_convex_step_towards_the_lmo_and_the_actor_regresses_onto_them():
+    # FWPO (Lin et al. 2021): a_bar = (1 - alpha) Pi(mu_hat) + alpha LMO(dQ/da at Pi(mu_hat)); both points lie in the
+    # convex set, so the target does; the rl update then takes the mimic regression's steps onto it
+    from dpgcore.rl import agent, mimic, networks as nets
+
+    config = agent.ddpg_config(actor_update="fw", action_set="reacher", fw_alpha=0.05)
+    state = agent.agent_init(jax.random.key(7), 4, 2, [-1.0, -1.0], [1.0, 1.0], config)
+    obs = jnp.asarray(np.random.default_rng(7).normal(size=(256, 4)).astype(np.float32))
+    targets = mimic.frank_wolfe_targets(state, obs, 0.05)
+    act = constraints.project_reacher(nets.actor_apply(state.actor, obs, state.action_scale, state.action_offset))
+    dqda = jax.grad(lambda a: jnp.sum(nets.critic_apply(state.critic, obs, a)[0]))(act)
+    by_hand = 0.95 * np.asarray(act, np.float64) + 0.05 * np.asarray(constraints.reacher_lmo(np.asarray(dqda, np.float64)))
+    assert targets.dtype == jnp.float32
+    assert np.max(np.abs(np.asarray(targets, np.float64) - by_hand)) <= 1e-6  # float32 rounding of numbers ~0.1
+    assert float(jnp.max(constraints.reacher_violation(targets))) <= 1e-7
+    # the FW step improves Q to first order: <dQ/da, a_bar - a> = alpha <dQ/da, LMO - a> >= 0 (LMO maximises it over C)
+    gain = np.sum(np.asarray(dqda, np.float64) * (np.asarray(targets, np.float64) - np.asarray(act, np.float64)), axis=1)
+    assert np.all(gain >= -1e-7)
+    new, metrics = agent.update_many(state, _rl_batches(3, 5, 64, 4, 2), jax.random.key(8), config)
+    assert np.all(np.isfinite(np.asarray(metrics["actor_loss"])))
+    assert np.max(np.abs(_flat(new.actor) - _flat(state.actor))) > 0
+    with pytest.raises(ValueError, match="actor_update 'fw' needs action_set 'reacher'"):
+        agent.ddpg_config(actor_update="fw")
+    with pytest.raises(ValueError, match="0 < fw_alpha <= 1"):
+        agent.ddpg_config(actor_update="fw", action_set="reacher", fw_alpha=0.0)

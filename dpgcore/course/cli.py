@@ -184,10 +184,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", default="InvertedPendulum-v5")
     p.add_argument("--steps", type=int, default=25_000)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--actor-update", choices=["dpg", "mimic"], default="dpg",
-                   help="the actor's step: the DPG, or Search & Mimic (a search step in action space, then a regression)")
+    p.add_argument("--actor-update", choices=["dpg", "mimic", "fw"], default="dpg",
+                   help="the actor's step: the DPG, Search & Mimic (a search step in action space, then a regression), or "
+                        "Frank-Wolfe (FWPO: a regression onto (1 - alpha) a + alpha LMO(dQ/da); ConstrainedReacher-v5 only)")
+    p.add_argument("--fw-alpha", type=float, default=0.05, help="with --actor-update fw: the Frank-Wolfe step alpha")
     p.add_argument("--mimic-eta", type=float, default=0.1, help="with --actor-update mimic: the search step size eta")
-    p.add_argument("--mimic-steps", type=int, default=1, help="with --actor-update mimic: regression steps per search")
+    p.add_argument("--mimic-steps", type=int, default=1, help="with --actor-update mimic or fw: regression steps per target")
     p.add_argument("--obs", choices=["state", "pixels", "vae"], default="state",
                    help="what the agent sees on InvertedPendulum-v5: the state, a camera frame plus velocities, or a VAE's "
                         "encoding of the frame plus velocities (the VAE is trained first, on random episodes)")

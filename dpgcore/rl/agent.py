@@ -105,11 +105,13 @@ class AgentConfig(LearnerConfig):
     target_noise: float = 0.0
     target_noise_clip: float = 0.5
     student_code: tuple = ()  # ((name, function), ...) from with_student_code; () trains with this module's own
-    # the fourth switch (notebooks 09, 10: dpgcore.rl.mimic): "dpg" or "mimic" (search step mimic_eta, mimic_steps
-    # regression steps); actor_eps is the actor's Adam epsilon; action_set "reacher" puts a projection layer on the actor
+    # the fourth switch (notebooks 09, 10: dpgcore.rl.mimic): "dpg", "mimic" (search step mimic_eta, mimic_steps
+    # regression steps) or "fw" (Frank-Wolfe targets, step fw_alpha, the same regression); actor_eps is the actor's Adam
+    # epsilon; action_set "reacher" puts a projection layer on the actor
     actor_update: str = "dpg"
     mimic_eta: float = 0.1
     mimic_steps: int = 1
+    fw_alpha: float = 0.05
     actor_eps: float = 1e-8
     action_set: str = "box"
     # the TD target's next action: "target" (DDPG, TD3) or "online", the current actor (Double DQN's idea carried over,
@@ -133,6 +135,9 @@ class AgentConfig(LearnerConfig):
         if self.actor_update not in mimic.ACTOR_UPDATES or self.action_set not in mimic.ACTION_SETS:
             raise ValueError(f"actor_update must be one of {mimic.ACTOR_UPDATES} and action_set one of {mimic.ACTION_SETS}, "
                              f"got {self.actor_update!r} and {self.action_set!r}")
+        if self.actor_update == "fw" and (self.action_set != "reacher" or not 0 < self.fw_alpha <= 1):
+            raise ValueError(f"actor_update 'fw' needs action_set 'reacher' (a set with a linear maximisation oracle) and "
+                             f"0 < fw_alpha <= 1, got {self.action_set!r} and {self.fw_alpha!r}")
         if not (self.mimic_eta > 0 and self.mimic_steps >= 1 and self.actor_eps >= 0):
             raise ValueError(f"need mimic_eta > 0, mimic_steps >= 1 and actor_eps >= 0, got {self.mimic_eta}, {self.mimic_steps}, "
                              f"{self.actor_eps}")
@@ -318,7 +323,7 @@ def _update(state: AgentState, batch: Batch, key, config: AgentConfig):
     state = state._replace(critic=critic, critic_opt=critic_opt_state, step=state.step + 1)
 
     def actor_step(s: AgentState):
-        if config.actor_update == "mimic":
+        if config.actor_update in ("mimic", "fw"):
             actor, actor_opt_state, a_loss = mimic.mimic_actor_step(s, batch.obs, config, actor_opt)
         else:
             a_loss, a_grads = _actor_value_and_grad(s, batch.obs, config)

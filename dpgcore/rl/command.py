@@ -38,6 +38,11 @@ def train_command(args) -> int:
             agent = replace(agent, actor_update="mimic", mimic_eta=args.mimic_eta, mimic_steps=args.mimic_steps)
         if args.env == "ConstrainedReacher-v5":  # the actor's projection layer onto the set the environment enforces
             agent = replace(agent, action_set="reacher")
+        if args.actor_update == "fw":  # FWPO (notebook 10): needs the Reacher set's linear maximisation oracle
+            if args.env != "ConstrainedReacher-v5":
+                raise ValueError(f"--actor-update fw needs --env ConstrainedReacher-v5 (a set with a linear maximisation "
+                                 f"oracle), got {args.env!r}")
+            agent = replace(agent, action_set="reacher", actor_update="fw", fw_alpha=args.fw_alpha, mimic_steps=args.mimic_steps)
     eval_every = args.eval_every or max(1, min(2_500, args.steps // 10))
     config = TrainConfig(total_steps=args.steps, eval_every=eval_every, solve_threshold=args.threshold,
                          stop_at_threshold=bool(args.stop_at_threshold))

@@ -1,9 +1,12 @@
-r"""The fourth switch: the actor learns by Search & Mimic instead of the DPG, optionally under a projection.
+r"""The fourth switch: the actor learns by Search & Mimic or Frank-Wolfe instead of the DPG, optionally under a projection.
 
 ``actor_update="mimic"``: search targets :math:`\bar a = \Pi(\Pi(\hat\mu(s)) + \eta\nabla_a Q_{\phi_1}(s, \cdot))`
 (held fixed), then ``mimic_steps`` Adam steps on :math:`\frac{1}{|B|}\sum_s|\hat\mu_\theta(s) - \bar a_s|^2`, the
 raw (pre-projection) output. With ``mimic_steps = 1`` this is DDPG with Adam's epsilon divided by
-:math:`2\eta` (notebook 09). ``action_set="reacher"``: the policy's action is
+:math:`2\eta` (notebook 09). ``actor_update="fw"`` (FWPO, Lin et al. 2021): the same regression onto the
+state-wise Frank-Wolfe target :math:`\bar a = (1 - \alpha)\,\Pi(\hat\mu(s)) + \alpha\,\mathrm{LMO}(\nabla_a Q_{\phi_1}(s, \Pi(\hat\mu(s))))`,
+``fw_alpha`` = :math:`\alpha` (0.05 in the authors' code), a convex combination of two points of the set, so
+always feasible; the LMO is :func:`dpgcore.constraints.reacher_lmo` (Exercise 10.2). ``action_set="reacher"``: the policy's action is
 :func:`dpgcore.constraints.project_reacher` of the actor's output everywhere (critic target and DPG), as a
 projection layer; pair it with ``ConstrainedReacher-v5``, which projects what the agent sends.
 
@@ -22,9 +25,10 @@ import optax
 from dpgcore import constraints, searchmimic
 from dpgcore.rl.networks import actor_apply, critic_apply
 
-__all__ = ["ACTOR_UPDATES", "ACTION_SETS", "project_actions", "projected_actor_loss", "mimic_actor_step", "zero_gradient_fraction"]
+__all__ = ["ACTOR_UPDATES", "ACTION_SETS", "project_actions", "projected_actor_loss", "frank_wolfe_targets", "mimic_actor_step",
+           "zero_gradient_fraction"]
 
-ACTOR_UPDATES = ("dpg", "mimic")
+ACTOR_UPDATES = ("dpg", "mimic", "fw")
 ACTION_SETS = ("box", "reacher")
 
 
@@ -41,8 +45,21 @@ def projected_actor_loss(actor_params, critic_params, state, obs, action_set: st
     return -jnp.mean(critic_apply(critic_params, obs, action)[0])
 
 
+def frank_wolfe_targets(state, obs, alpha: float, action_set: str = "reacher"):
+    r"""FWPO's targets :math:`(1 - \alpha)\,\Pi(\hat\mu(s)) + \alpha\,\mathrm{LMO}(\nabla_a Q_{\phi_1}(s, \Pi(\hat\mu(s))))`, held fixed.
+
+    ``(B, 2)`` for ``obs`` of shape ``(B, obs_dim)``, in the actor's dtype.
+    """
+    if action_set != "reacher":
+        raise ValueError(f"actor_update 'fw' needs a set with a linear maximisation oracle: action_set 'reacher', got {action_set!r}")
+    act = project_actions(actor_apply(state.actor, obs, state.action_scale, state.action_offset), action_set)
+    dqda = jax.grad(lambda a: jnp.sum(critic_apply(state.critic, obs, a)[0]))(act)
+    corner = constraints.reacher_lmo(dqda).astype(act.dtype)
+    return jax.lax.stop_gradient((1.0 - alpha) * act + alpha * corner)
+
+
 def mimic_actor_step(state, obs, config, actor_opt):
-    """Search once, then ``config.mimic_steps`` optimiser steps on the mimic loss.
+    """Search once (or take the Frank-Wolfe target), then ``config.mimic_steps`` optimiser steps on the mimic loss.
 
     Returns:
       ``(actor, actor_opt_state, loss)``, the loss at the first step (before any regression).
@@ -50,7 +67,10 @@ def mimic_actor_step(state, obs, config, actor_opt):
     actor_fn = lambda p, o: actor_apply(p, o, state.action_scale, state.action_offset)
     critic_fn = lambda p, o, a: critic_apply(p, o, a)[0]
     project = None if config.action_set == "box" else (lambda a: project_actions(a, config.action_set))
-    targets = searchmimic.search_targets(state.actor, state.critic, obs, config.mimic_eta, actor_fn, critic_fn, project)
+    if config.actor_update == "fw":
+        targets = frank_wolfe_targets(state, obs, config.fw_alpha, config.action_set)
+    else:
+        targets = searchmimic.search_targets(state.actor, state.critic, obs, config.mimic_eta, actor_fn, critic_fn, project)
 
     def regression_step(carry, _):
         actor, opt_state = carry
