@@ -315,5 +315,24 @@ def test_constrained_reacher_sends_the_projected_action_to_the_simulator():
         assert np.max(np.abs(sent - C.project_reacher_numpy(raw.astype(np.float64)))) <= 1e-7
         assert float(C.reacher_violation(sent)) <= 1e-7
         assert np.array_equal(info["raw_action"], raw)
+        assert np.array_equal(np.asarray(info["executed_action"], np.float64), sent)
     assert env.observation_space.shape == (10,) and env.spec.max_episode_steps in (None, 50)
     env.close()
+
+
+@pytest.mark.parametrize("replay_action", ["executed", "sent"])
+def test_replay_stores_the_executed_projected_action_unless_asked_for_what_was_sent(replay_action):
+    # FWPO's authors store the projected action; the raw one stays available as a comparison (notebook 10)
+    from dpgcore import rl
+
+    config = rl.TrainConfig(total_steps=300, warmup_steps=100, chunk=50, eval_every=300, eval_episodes=1, progress=False,
+                            replay_action=replay_action)
+    result = rl.train("ConstrainedReacher-v5", rl.ddpg_config(action_set="reacher"), config, seed=0)
+    actions = np.asarray(result.buffer.action[:result.buffer.size], np.float64)
+    violation = np.asarray(C.reacher_violation(actions))
+    if replay_action == "executed":
+        assert np.max(violation) <= 1e-7  # float32 storage of exact projections
+    else:
+        assert np.mean(violation > 1e-6) > 0.5  # most of what an exploring agent sends lies outside the small set
+    with pytest.raises(ValueError, match="replay_action must be one of"):
+        rl.TrainConfig(replay_action="raw")

@@ -16,11 +16,12 @@ from dpgcore import constraints
 __all__ = ["ProjectActions", "make_constrained_reacher", "CONSTRAINED_REACHER", "SLAB", "RADIUS2"]
 
 CONSTRAINED_REACHER = "ConstrainedReacher-v5"
-SLAB, RADIUS2 = 0.1, 0.02  # the deck's set (the paper's released code uses radius 0.05, see notebook 10)
+SLAB, RADIUS2 = 0.1, 0.02  # the deck's set (the paper's released code differs, see notebook 10)
 
 
 class ProjectActions(gym.ActionWrapper):
-    """Project every action onto the Reacher set; ``info["raw_action"]`` keeps what the agent sent."""
+    """Project every action onto the Reacher set; ``info["raw_action"]`` keeps what the agent sent and
+    ``info["executed_action"]`` what was carried out (the projection), which the training loop stores in replay."""
 
     def __init__(self, env: gym.Env, slab: float = SLAB, radius2: float = RADIUS2):
         super().__init__(env)
@@ -33,8 +34,9 @@ class ProjectActions(gym.ActionWrapper):
         return constraints.project_reacher_numpy(np.asarray(action, np.float64), self.slab, self.radius2).astype(np.float32)
 
     def step(self, action):
-        obs, reward, terminated, truncated, info = super().step(action)
-        info["raw_action"] = np.asarray(action)
+        executed = self.action(action)
+        obs, reward, terminated, truncated, info = self.env.step(executed)
+        info["raw_action"], info["executed_action"] = np.asarray(action), executed
         return obs, reward, terminated, truncated, info
 
 

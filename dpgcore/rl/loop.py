@@ -34,6 +34,7 @@ from dpgcore.rl.values import value_estimates
 __all__ = ["TrainConfig", "TrainResult", "train", "evaluate", "EXPLORATION"]
 
 EXPLORATION = ("gaussian", "ou", "param")
+REPLAY_ACTIONS = ("executed", "sent")
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,10 @@ class TrainConfig:
         environment's from :data:`dpgcore.rl.envs.SOLVED_AT` (no threshold for other environments).
       stop_at_threshold: end the run at the first evaluation that reaches the threshold.
       progress: show a tqdm progress bar.
+      replay_action: what replay stores as the action: ``"executed"``, the action the environment carried out
+        (an environment that changes the agent's action, as ``ConstrainedReacher-v5``'s projection does, reports it
+        in ``info["executed_action"]``; FWPO's authors store the projected action), or ``"sent"``, what the agent
+        sent. Other environments execute what was sent, so the two are the same there.
     """
 
     total_steps: int = 25_000
@@ -71,8 +76,11 @@ class TrainConfig:
     solve_threshold: float | None = None
     stop_at_threshold: bool = False
     progress: bool = True
+    replay_action: str = "executed"
 
     def __post_init__(self):
+        if self.replay_action not in REPLAY_ACTIONS:
+            raise ValueError(f"replay_action must be one of {REPLAY_ACTIONS}, got {self.replay_action!r}")
         if self.exploration not in EXPLORATION:
             raise ValueError(f"exploration must be one of {EXPLORATION}, got {self.exploration!r}")
         for name in ("total_steps", "chunk", "eval_every", "eval_episodes"):
@@ -259,6 +267,7 @@ def train(env_id: str, agent_config, config: TrainConfig = TrainConfig(), seed: 
     else:
         obs = np.stack([np.asarray(e.reset(seed=seed + 1000 * k)[0], np.float32) for k, e in enumerate(envs)])
     explore.reset(state.actor)
+    executed = config.replay_action == "executed"
     bar = tqdm(total=config.total_steps, disable=not config.progress, desc=f"{record['algo']} {env_id} seed {seed}", leave=False)
     while step < config.total_steps:
         if step < config.warmup_steps:
@@ -267,8 +276,9 @@ def train(env_id: str, agent_config, config: TrainConfig = TrainConfig(), seed: 
             action = np.clip(explore.act(actor_np, np.asarray(obs, np.float32), scale, offset), low, high)
         if K == 1:
             here = sim_state(env)
-            next_obs, reward, terminated, truncated, _ = env.step(action)
-            buffer = replay_add(buffer, obs, action, reward, next_obs, terminated, truncated, here)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            stored = info.get("executed_action", action) if executed else action
+            buffer = replay_add(buffer, obs, stored, reward, next_obs, terminated, truncated, here)
             obs = next_obs
             if terminated or truncated:
                 obs, _ = env.reset()
@@ -276,8 +286,9 @@ def train(env_id: str, agent_config, config: TrainConfig = TrainConfig(), seed: 
         else:
             for k, e in enumerate(envs):
                 here = sim_state(e)
-                next_obs, reward, terminated, truncated, _ = e.step(action[k])
-                buffer = replay_add(buffer, obs[k], action[k], reward, next_obs, terminated, truncated, here)
+                next_obs, reward, terminated, truncated, info = e.step(action[k])
+                stored = info.get("executed_action", action[k]) if executed else action[k]
+                buffer = replay_add(buffer, obs[k], stored, reward, next_obs, terminated, truncated, here)
                 obs[k] = next_obs
                 if terminated or truncated:
                     obs[k] = e.reset()[0]
