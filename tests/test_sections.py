@@ -53,6 +53,8 @@ def _cases():
     for path in sorted(MASTERS.glob("*.ipynb")):
         nb = nbformat.read(path, as_version=4)
         for index, (title, cells) in enumerate(sections(nb)):
+            if title == "Before you hand in":  # the summary of the checks: its cell alone is tests/test_selfcheck.py's
+                continue
             cases.append(pytest.param(path, index, id=f"{path.stem[:2]}-s{index + 1}-{title[:30]}"))
     return cases
 

@@ -117,3 +117,16 @@ def test_every_notebook_ends_with_a_summary_of_all_its_checks():
         for label, points, call in entries:
             assert f'("{label}", {points}, lambda: {call}),' in summary.source, f"{path.name}: {label} not in the summary"
         assert summary.source.count("lambda:") == len(entries), path.name
+
+
+def test_the_summary_cell_run_alone_says_not_run_and_raises_nothing():
+    # a student who restarts the kernel and runs only the first and the last cell
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(NOTEBOOKS / NAME, as_version=4)
+    alone = nbformat.v4.new_notebook(metadata=nb.metadata)
+    alone.cells = [next(c for c in nb.cells if c.cell_type == "code"), nb.cells[-1]]
+    NotebookClient(alone, timeout=120, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}}).execute()
+    rows = _summary_output(alone).splitlines()
+    assert rows[-1] == "0 of 3 exercises pass, 0 of 3 points"
+    assert all("not run" in row and "run the cells above" in row for row in rows[:-1]), rows
