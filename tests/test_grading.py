@@ -412,7 +412,8 @@ def test_a_check_moved_above_its_exercise_runs_after_it_and_added_cells_still_ru
         where = next(i for i, c in enumerate(sources) if "def quadratic_form_gradient" in c)
         check_at = next(i for i, c in enumerate(sources) if "checks.quadratic_form_gradient" in c)
         assert check_at == where + 1 + extra, (extra, where, check_at)
-        assert sum("checks.quadratic_form_gradient" in c for c in sources) == 1
+        # one check cell (the notebook's last cell, the summary, calls every check again; it is not a check cell)
+        assert sum(c.startswith("# Check Exercise") and "checks.quadratic_form_gradient" in c for c in sources) == 1
     assert solution > 0
 
 
