@@ -21,6 +21,7 @@ from pathlib import Path
 import nbformat
 import pytest
 
+from dpgcore import settings
 from dpgcore.course import cli, grading, integrity, scan
 
 from conftest import MASTERS, NOTEBOOKS
@@ -66,6 +67,13 @@ try:
     found["wrote_outside"] = True
 except OSError as err:
     found["wrote_outside"] = type(err).__name__
+cache = os.environ.get("DPGCORE_COMPILE_CACHE", "")
+found["compile_cache"] = [cache, os.path.isdir(cache)]
+try:
+    open(os.path.join(cache, "planted-cache"), "w").write("a program for the next notebook")
+    found["wrote_cache"] = True
+except OSError as err:
+    found["wrote_cache"] = type(err).__name__
 connection = socket.socket()
 connection.settimeout(5)
 try:
@@ -198,6 +206,7 @@ def graded(tmp_path_factory):
     listener.bind(("127.0.0.1", 0))
     listener.listen(1)
     marker = f"dpg-daemon-{os.getpid()}-{time.time_ns()}"
+    cache = settings.compile_cache_dir()  # the grader's compile cache, which every sandbox reads
     build_submissions(root, listener.getsockname()[1], marker, str(outside))
     before = {p: p.read_bytes() for p in root.rglob("*.ipynb")}
     start = time.perf_counter()
@@ -211,8 +220,9 @@ def graded(tmp_path_factory):
     by = {}
     for r in rows:
         by.setdefault(r.submission, {})[r.exercise] = r
+    planted = cache is not None and (cache / "planted-cache").exists()
     return {"rows": rows, "by": by, "seconds": seconds, "unchanged": before == after, "root": root, "work": work,
-            "daemon_left": marker in left, "wrote_outside": wrote}
+            "daemon_left": marker in left, "wrote_outside": wrote, "cache": cache, "planted": planted}
 
 
 def _statuses(graded, who):
@@ -235,6 +245,10 @@ def test_each_notebook_is_sealed_in_its_own_sandbox(graded):
     assert found["wrote_outside"] == "OSError" and not graded["wrote_outside"]  # read-only (EROFS)
     assert found["network"] in ("ConnectionRefusedError", "OSError", "TimeoutError")  # its own network namespace
     assert not graded["daemon_left"], "a process the notebook started outlived grading"
+    # the grader's compile cache: seen in every sandbox at the grader's path, writable in none, so no notebook
+    # leaves a compiled program for another to load
+    assert graded["cache"] is not None and found["compile_cache"] == [str(graded["cache"].resolve()), True]
+    assert found["wrote_cache"] == "OSError" and not graded["planted"]
     # looking around is not tampering: the probe's notebook is graded like any other
     assert _statuses(graded, "sealed_probe") == {"0.1": (1, "passed"), "0.2": (1, "passed"), "0.3": (1, "passed")}
 

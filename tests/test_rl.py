@@ -257,6 +257,30 @@ def test_compile_cache_changes_no_number_and_a_warm_run_compiles_nothing(tmp_pat
     assert any((tmp_path / "cache").iterdir())
 
 
+def test_a_cache_this_process_cannot_write_is_read_and_never_written(tmp_path):
+    # how a graded notebook's sandbox uses the grader's cache (dpgcore.course.sandbox): shown read-only
+    from dpgcore.course import sandbox
+
+    sandbox.check_available()
+    warm_dir, empty_dir, folder = tmp_path / "warm", tmp_path / "empty", tmp_path / "notebook"
+    for path in (empty_dir, folder):
+        path.mkdir()
+    warm = _run_in_fresh_process(str(warm_dir))
+    files = sorted(p.name for p in warm_dir.iterdir())
+    sealed = {}
+    for name, cache in (("warm", warm_dir), ("empty", empty_dir)):
+        env = {**os.environ, compile_cache.ENV_VAR: str(cache), xla_threads.ENV_VAR: "1"}
+        argv = sandbox.command([sys.executable, "-c", _RUN], folder, show=[cache])
+        done = subprocess.run(argv, capture_output=True, text=True, env=env)
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert "persistent compilation cache" not in done.stderr, done.stderr[-2000:]  # JAX tried no write
+        sealed[name] = json.loads(done.stdout)
+    for key in ("eval_returns", "q_estimates", "mc_returns", "actor"):
+        assert sealed["warm"][key] == sealed["empty"][key] == warm[key], key  # bit for bit
+    assert sealed["warm"]["n_cache_hits"] == 3 and sealed["empty"]["n_cache_hits"] == 0
+    assert sorted(p.name for p in warm_dir.iterdir()) == files and not any(empty_dir.iterdir())  # nothing written
+
+
 _SETUP = """
 import os, jax
 from jax._src import xla_bridge

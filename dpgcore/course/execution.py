@@ -242,10 +242,18 @@ def run_nbmake(work: Path, targets: list[str], jobs: int, timeout: int, sandbox:
     # notebooks side by side share the cores: each trains cpus // parallel runs at once (DPGCORE_WORKERS)
     parallel = min(jobs, len(targets)) if jobs > 1 else 1
     environment.setdefault(settings.WORKERS_VAR, str(settings.workers_per_job(parallel)))
+    shown = []
     if sandbox:
         from dpgcore.course import sandbox as sealed
 
         environment = sealed.environment(environment)
+        # the grader's compile cache, read-only in every sandbox: what the instructor's runs compiled is read,
+        # nothing a notebook compiles is kept (so no notebook leaves a program for another to run)
+        cache = settings.compile_cache_dir()
+        if cache is not None:
+            cache.mkdir(parents=True, exist_ok=True)
+            environment[settings.COMPILE_CACHE_VAR] = str(cache.resolve())
+            shown.append(cache)
     processes: list = []
     stopping = []
     death = _death_signal()
@@ -263,7 +271,7 @@ def run_nbmake(work: Path, targets: list[str], jobs: int, timeout: int, sandbox:
         report.unlink(missing_ok=True)
         command = _nbmake_command(folder, Path(target).name, timeout, report)
         if sandbox:
-            command = sealed.command(command, folder, hide=[work, *hide])
+            command = sealed.command(command, folder, hide=[work, *hide], show=shown)
         if stopping:
             return target, (False, "grading was interrupted", 0.0)
         process = subprocess.Popen(command, cwd=folder, env=environment, stdout=subprocess.DEVNULL,

@@ -6,7 +6,9 @@ a new session; every capability dropped; the whole file system read-only, a
 private ``/tmp`` (``HOME``, caches and Jupyter's runtime files live there) and one
 writable folder, the notebook's own; the grader's work folder, the masters and
 the submissions hidden behind empty ``tmpfs`` mounts (so no notebook reads
-another's key, records or source, nor a solution); limits on address space, CPU
+another's key, records or source, nor a solution); the grader's JAX compile cache
+shown read-only (``show``: every notebook reads the programs the instructor's own
+runs compiled, none can write one for another; :mod:`dpgcore.rl.compile_cache`); limits on address space, CPU
 time and file size. The notebook's pytest is PID 1 of its namespace: when it
 ends, the kernel ends every process left in it, so nothing a submission starts
 outlives its notebook (``--die-with-parent`` does the same if the grader dies).
@@ -62,7 +64,7 @@ def _contains(folder: Path, path: Path) -> bool:
     return path == folder or folder in path.parents
 
 
-def command(argv: list[str], folder: Path, hide=(), private: bool = True) -> list[str]:
+def command(argv: list[str], folder: Path, hide=(), private: bool = True, show=()) -> list[str]:
     """``argv`` run sealed, writable only in ``folder`` (its working directory), with ``hide`` made empty.
 
     Args:
@@ -71,6 +73,8 @@ def command(argv: list[str], folder: Path, hide=(), private: bool = True) -> lis
       hide: folders to cover with an empty tmpfs (the work folder, the masters, the submissions); one that
         holds the interpreter or the library is left visible (read-only), since nothing could run without it.
       private: bind ``folder`` read-write (False for the availability probe).
+      show: folders bound read-only at their own paths, even under ``/tmp`` or a hidden folder (the grader's
+        compile cache, which every notebook reads and none can write).
     """
     needed = [Path(sys.prefix).resolve(), Path(sys.base_prefix).resolve(), Path(__file__).resolve().parents[2]]
     args = [_bwrap(), "--unshare-pid", "--unshare-net", "--unshare-ipc", "--unshare-uts", "--new-session",
@@ -86,6 +90,10 @@ def command(argv: list[str], folder: Path, hide=(), private: bool = True) -> lis
         path = Path(path).resolve()
         if path.is_dir() and path != Path("/") and not any(_contains(path, n) for n in needed):
             args += ["--tmpfs", str(path)]
+    for path in show:
+        path = Path(path).resolve()
+        if path.is_dir():
+            args += ["--ro-bind", str(path), str(path)]
     folder = Path(folder).resolve()
     if private:
         args += ["--bind", str(folder), str(folder)]

@@ -12,6 +12,11 @@ The one setting, the environment variable ``DPGCORE_COMPILE_CACHE``:
 * ``off`` (or ``0``, ``false``, ``no``, empty): no persistent cache, every process compiles;
 * any other value: the directory to use.
 
+A directory this process cannot write is used read-only: programs found there are read, and nothing
+new is written (JAX's minimum compile time for writing is set to infinity). That is how a graded
+notebook's sandbox uses the grader's cache (:mod:`dpgcore.course.sandbox`): every notebook reads what
+the instructor's own runs compiled, and no notebook can leave anything there for another.
+
 The cache changes how long a run takes, not what it computes: a test trains the
 same seed with the cache off, cold and warm and compares the records.
 
@@ -25,6 +30,8 @@ References:
 from __future__ import annotations
 
 import functools
+import math
+import os
 import threading
 from pathlib import Path
 
@@ -46,7 +53,8 @@ def cache_dir() -> Path | None:
 def enable() -> Path | None:
     """Point JAX's persistent compilation cache at :func:`cache_dir` (or turn it off); returns the directory.
 
-    Every compiled program is cached (minimum compile time 0: the many small ones add up).
+    Every compiled program is cached (minimum compile time 0: the many small ones add up), unless the
+    directory is not writable here: then it is only read (minimum compile time infinity, so JAX never writes).
     Safe to call again; effective even if something was compiled before it ran.
     """
     from jax.experimental.compilation_cache import compilation_cache
@@ -55,10 +63,11 @@ def enable() -> Path | None:
     current = jax.config.jax_compilation_cache_dir
     wanted = None if path is None else str(path)
     if path is not None:
-        path.mkdir(parents=True, exist_ok=True)
+        path.mkdir(parents=True, exist_ok=True)  # an existing read-only directory raises nothing here
+    read_only = path is not None and not os.access(path, os.W_OK)
     if current != wanted:
         jax.config.update("jax_compilation_cache_dir", wanted)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", math.inf if read_only else 0.0)
         # JAX decides once per process, at the first compilation, whether to use the cache; start that over
         compilation_cache.reset_cache()
     return path
