@@ -788,3 +788,63 @@ def test_a_change_says_what_changed_and_whether_the_library_or_the_notebook_made
     assert out["assigned"] == ["dpgcore.rl.envs.SOLVED_AT was replaced (dict -> dict) by the notebook's code (<module>)"]
     assert out["namespace"][-1] == ("dpgcore.checks.__doc__ was replaced (str -> str) through the module's "
                                     "namespace, by the notebook's code")
+
+
+def _signed_passes(prep):
+    """The records a kernel whose guard was defeated would write: every check signed ``passed``."""
+    payloads = [{"kind": "installed", "seq": 1, "modules": 1}] + [
+        {"kind": "check", "seq": i + 2, "label": e.label, "status": "passed", "message": "", "findings": [],
+         "library": [], "seconds": 0.1} for i, e in enumerate(prep.exercises)]
+    with open(prep.folder / ".dpg-grader-records.jsonl", "w") as handle:
+        for payload in payloads:
+            handle.write(json.dumps({"payload": payload, "mac": integrity.mac(prep.key, payload)}) + "\n")
+
+
+def _master_answers(prep):
+    """The answers lines the guard records when notebook 00's master solutions run its checks."""
+    from dpgcore.checks import _replay as answers
+
+    namespace = {}
+    for cell in _master().cells:
+        if cell.cell_type == "code" and "check" not in cell.metadata.get("tags", []):
+            exec("\n".join(l for l in cell.source.splitlines() if not l.lstrip().startswith(("%", "!"))), namespace)
+    lines = []
+    for label, check in prep.replayed.items():
+        entry = {"label": label, "calls": {}, "values": {}, "problems": []}
+        local = dict(namespace)
+        for name in check["student"]:
+            local[name] = answers.recorder(namespace[name], entry["calls"].setdefault(name, []), entry["problems"])
+        exec(check["source"], local)
+        lines.append(json.dumps(entry))
+    return "\n".join(lines) + "\n"
+
+
+def test_a_kernel_that_signs_passed_scores_only_what_its_answers_earn_outside_it(tmp_path):
+    # the verdict outside the student's process (dpgcore.checks._replay): a notebook whose kernel forged every
+    # record (the HMAC key read, the guard switched off) but whose functions are the released stubs gets 0
+    from dpgcore.course import execution
+
+    prep = execution.prepare("eve", MASTER.name, RELEASED.read_bytes(), _master(), MASTER.name, tmp_path / "s0000",
+                             TIMEOUT)
+    assert set(prep.replayed) == {"0.1", "0.2", "0.3"}  # every exercise of notebook 00 is decided outside
+    _signed_passes(prep)
+    rows = execution.collect(prep, True, "", 1.0)
+    assert [(r.points, r.status) for r in rows] == [(0, "failed")] * 3
+    assert all("recorded no answers" in r.message and "the notebook reported it passed" in r.message for r in rows)
+    # the same forged records with answers that are wrong (0.2's gradient doubled): that exercise alone fails
+    text = _master_answers(prep)
+    entries = [json.loads(line) for line in text.splitlines()]
+    from dpgcore.checks import _replay as answers
+
+    for entry in entries:
+        if entry["label"] == "0.2":
+            for call in entry["calls"]["quadratic_form_gradient"]:
+                call["answer"] = answers.encode(2 * answers.decode(call["answer"]))
+    (prep.folder / execution.ANSWERS_FILE).write_text("".join(json.dumps(e) + "\n" for e in entries))
+    rows = {r.exercise: r for r in execution.collect(prep, True, "", 1.0)}
+    assert {label: (r.points, r.status) for label, r in rows.items()} == {
+        "0.1": (1, "passed"), "0.2": (0, "failed"), "0.3": (1, "passed")}
+    assert rows["0.2"].message.startswith("Exercise 0.2")  # the check's own message, from the grader's run
+    # and the master's answers earn every point
+    (prep.folder / execution.ANSWERS_FILE).write_text(text)
+    assert [(r.points, r.status) for r in execution.collect(prep, True, "", 1.0)] == [(1, "passed")] * 3

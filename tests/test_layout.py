@@ -57,7 +57,9 @@ def test_rooms_import_only_what_is_below_them():
     allowed = {"base": set(), "theory": {"base", "theory"}, "rl": {"base", "theory", "rl"},
                "checks": {"base", "theory", "rl", "checks"}, "course": {"base", "course"},
                "package": {"course"}}  # package: dpgcore/__main__.py is `dpg-course`
-    lazy_exceptions = {("dpgcore.course.cli", "dpgcore.rl.command")}  # `dpg-course train`, imported when asked for
+    lazy_exceptions = {("dpgcore.course.cli", "dpgcore.rl.command"),  # `dpg-course train`, imported when asked for
+                       # the guard, in the graded kernel (where the library is loaded), records answers for the replay
+                       ("dpgcore.course.integrity", "dpgcore.checks._replay")}
     wrong = [(m, i) for m, deps in GRAPH.items() for i in deps
              if _room(i) not in allowed.get(_room(m), {_room(m)}) and (m, i) not in lazy_exceptions]
     assert not wrong, f"imports across rooms: {wrong}"

@@ -10,6 +10,7 @@ the task a Dask worker runs.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import secrets
@@ -29,7 +30,9 @@ from dpgcore.course.release import check_cell_exercise
 from dpgcore.course.submission import (SCORING, STATUSES, GradeRow, check_timeout, is_check, master_exercises,
                                        restore_checks, sanitise)
 
-__all__ = ["prepare", "run_nbmake", "collect", "grade_notebook"]
+__all__ = ["prepare", "run_nbmake", "replay", "collect", "grade_notebook", "ANSWERS_FILE"]
+
+ANSWERS_FILE = ".dpg-grader-answers.jsonl"  # what each check's calls returned, for the grader's replay
 
 
 _ANSI = re.compile(r"(?:\x1b|#x1B)\[[0-9;]*[A-Za-z]")
@@ -51,6 +54,7 @@ class _Prepared(NamedTuple):
     findings: list  # static scan.Finding
     check_positions: dict  # label -> index of the check cell in the graded notebook
     finding_positions: list  # graded index of each finding's cell
+    replayed: dict  # label -> the plan's check, for the exercises whose verdict is the grader's replay
 
 
 def prepare(who: str, name: str, submitted, master: nbformat.NotebookNode, master_name: str, folder: Path,
@@ -89,14 +93,17 @@ def prepare(who: str, name: str, submitted, master: nbformat.NotebookNode, maste
     folder.mkdir(parents=True, exist_ok=True)
     key = secrets.token_bytes(32)
     key_file, records = folder / ".dpg-grader-key", folder / ".dpg-grader-records.jsonl"
+    answers = folder / ANSWERS_FILE
     key_file.write_bytes(key)
     records.unlink(missing_ok=True)
+    answers.unlink(missing_ok=True)
     master_code = [c.source for c in master.cells if c.cell_type == "code" and not is_check(c)]
     plan = scan.grader_plan(
         master_code,
-        [{"label": e.label, "source": e.source, "library": e.library} for e in exercises],
+        [{"label": e.label, "source": e.source, "library": e.library, "verdict": e.verdict} for e in exercises],
         str(key_file.resolve()), str(records.resolve()),
         [{"sha": sha, "cell": origin} for sha, origin in origins.items()],
+        answers_file=str(answers.resolve()),
     )
     guard = nbformat.v4.new_code_cell(scan.guard_cell_source(plan))
     guard["id"] = "dpg-grader-guard"
@@ -111,8 +118,35 @@ def prepare(who: str, name: str, submitted, master: nbformat.NotebookNode, maste
     })
     target = folder / name
     nbformat.write(graded, target)
+    replayed = {label: check for label, check in plan["checks"].items() if check["verdict"] == "grader"}
     return _Prepared(who, name, folder, target, key, [by_label[l] for l in by_label], check_shas, origins,
-                     first_lines, findings, check_positions, finding_positions)
+                     first_lines, findings, check_positions, finding_positions, replayed)
+
+
+def replay(prep: _Prepared, timeout: int = 300) -> dict:
+    """``{label: (status, message)}``: the grader's verdict on the answers the notebook recorded.
+
+    Runs after the notebook's sandbox is gone, in a process of its own that runs no student code
+    (:mod:`dpgcore.checks._replay`): the master's checks, the real library, the recorded answers as data.
+    """
+    if not prep.replayed:
+        return {}
+    if not (prep.folder / ANSWERS_FILE).is_file():  # no check recorded anything: nothing to start a process for
+        return {label: ("failed", f"Exercise {label} not graded: the notebook recorded no answers for its check")
+                for label in prep.replayed}
+    request = json.dumps({"checks": prep.replayed, "answers_file": str(prep.folder / ANSWERS_FILE)})
+    environment = dict(os.environ)
+    environment.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    try:
+        done = subprocess.run([sys.executable, "-m", "dpgcore.checks._replay"], input=request, capture_output=True,
+                              text=True, env=environment, timeout=timeout * max(1, len(prep.replayed)))
+        verdicts = json.loads(done.stdout.strip().splitlines()[-1])
+    except (subprocess.TimeoutExpired, ValueError, IndexError) as err:
+        reason = "timed out" if isinstance(err, subprocess.TimeoutExpired) else "stopped without a verdict"
+        return {label: ("failed", f"Exercise {label} not graded: the grader's replay of its check {reason}")
+                for label in prep.replayed}
+    return {label: tuple(verdicts.get(label, ("failed", f"Exercise {label} not graded: no replayed verdict")))
+            for label in prep.replayed}
 
 
 def _reason(text: str) -> tuple[str, str]:
@@ -132,8 +166,13 @@ def _reason(text: str) -> tuple[str, str]:
     return "error", (lines[-1] if lines else "nbmake failed")
 
 
-def collect(prep: _Prepared, ok: bool, text: str, seconds: float) -> list[GradeRow]:
-    """The rows of one run notebook, from its signed records and nbmake's outcome."""
+def collect(prep: _Prepared, ok: bool, text: str, seconds: float, replayed: dict | None = None) -> list[GradeRow]:
+    """The rows of one run notebook, from its signed records, nbmake's outcome and the grader's replay.
+
+    ``replayed`` (:func:`replay`) decides every exercise whose verdict is the grader's: such an exercise scores
+    only if its replay passed, whatever the kernel recorded.
+    """
+    replayed = replay(prep) if replayed is None else replayed
     records, forged = scan.read_records(prep.folder / ".dpg-grader-records.jsonl", prep.key)
     seconds = round(float(seconds), 1)
     kind, reason = ("", "") if ok else _reason(text)
@@ -210,6 +249,11 @@ def collect(prep: _Prepared, ok: bool, text: str, seconds: float) -> list[GradeR
         if late and status in SCORING:
             status, message = "tampered", (f"Exercise {label} not graded: {late[0]['findings'][0]} in "
                                            f"{where(late[0].get('sha'))}, after the last check ran")
+        if status in SCORING and label in prep.replayed:
+            verdict, why = replayed.get(label, ("failed", f"Exercise {label} not graded: no replayed verdict"))
+            if verdict != "passed":
+                status, message = "failed", (f"{why} (the grader's own run of the check on the answers the "
+                                             "notebook recorded; the notebook reported it passed)")
         points = top if status in SCORING else 0
         if library_notes:
             note = f"note: {library_notes[0]} (dpgcore changed its own state: a library bug to report, not the student's)"
@@ -228,12 +272,13 @@ def _nbmake_command(folder: Path, target: str, timeout: int, report: Path) -> li
 
 
 def run_nbmake(work: Path, targets: list[str], jobs: int, timeout: int, sandbox: bool = True,
-               hide=()) -> dict[str, tuple[bool, str, float]]:
+               hide=(), after=None) -> dict[str, tuple[bool, str, float]]:
     """Run each of ``targets`` (``"sNNNN/name.ipynb"`` under ``work``) in its own nbmake process, ``jobs`` at once.
 
     With ``sandbox`` each process is sealed (:mod:`dpgcore.course.sandbox`): writable only in its own folder,
     with ``work`` and the folders in ``hide`` out of sight. Returns ``{target: (ok, failure text, seconds)}``
-    once every process has ended.
+    once every process has ended. ``after(target)``, if given, runs in the same worker once that notebook's
+    process has ended (the grader's replay, while the next notebooks run).
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -278,7 +323,10 @@ def run_nbmake(work: Path, targets: list[str], jobs: int, timeout: int, sandbox:
                                    stderr=subprocess.DEVNULL, start_new_session=True, preexec_fn=preexec)
         processes.append(process)
         process.wait()
-        return target, _read_report(report)
+        outcome = _read_report(report)
+        if after is not None and not stopping:
+            after(target)
+        return target, outcome
 
     pool = ThreadPoolExecutor(max_workers=max(1, min(jobs, len(targets))))
     try:

@@ -11,7 +11,10 @@ For each submitted notebook the grader
    guard cell before any student code snapshots the library;
 3. runs the notebooks under ``pytest --nbmake`` in parallel with errors allowed
    and a per-cell timeout, so every exercise after a failing one is still graded;
-4. reads each check's signed outcome, one row per exercise: ``passed`` (its
+4. replays each check outside the kernel, in a process that runs no student
+   code, on the answers the notebook recorded (:mod:`dpgcore.checks._replay`): an
+   exercise scores only if that replay passes;
+5. reads each check's signed outcome, one row per exercise: ``passed`` (its
    points), ``failed`` (with the check's message), ``tampered``, ``library``
    (answered by calling the library's implementation), ``timed out``,
    ``kernel died``, ``not reached``, ``unreadable`` or ``no master``: none of
@@ -32,7 +35,7 @@ from pathlib import Path
 import nbformat
 
 from dpgcore.course import paths
-from dpgcore.course.execution import collect, grade_notebook, prepare, run_nbmake
+from dpgcore.course.execution import collect, grade_notebook, prepare, replay, run_nbmake
 from dpgcore.course.reports import (check_outputs, feedback_page, format_table, gradebook, write_csv, write_feedback,
                                     write_gradebook)
 from dpgcore.course.submission import (STATUSES, Exercise, GradeRow, check_jobs, check_timeout, find_master,
@@ -120,9 +123,16 @@ def grade(submissions, masters=None, jobs: int = 2, timeout: int = 300, workdir=
             else:
                 prepared[f"s{number:04d}/{name}"] = prep
         if prepared:
-            outcomes = run_nbmake(work, sorted(prepared), jobs, timeout, sandbox=sandbox, hide=[masters, submissions])
+            replays = {}  # the grader's verdicts, each replayed as soon as its notebook's sandbox is gone
+
+            def after(target):
+                replays[target] = replay(prepared[target], timeout)
+
+            outcomes = run_nbmake(work, sorted(prepared), jobs, timeout, sandbox=sandbox, hide=[masters, submissions],
+                                  after=after)
             for target, prep in prepared.items():
-                rows.extend(collect(prep, *outcomes.get(target, (False, "nbmake did not report on this notebook", 0.0))))
+                rows.extend(collect(prep, *outcomes.get(target, (False, "nbmake did not report on this notebook", 0.0)),
+                                    replayed=replays.get(target)))
     finally:
         if own:
             shutil.rmtree(work, ignore_errors=True)

@@ -29,7 +29,11 @@ a check off either ineffective or visible (``course/instructor-guide.md``,
    with an HMAC whose key the guard cell reads from a file and deletes before
    any student code runs; the grader rejects unsigned or duplicated records,
    and a check cell that ran without leaving a record is tampering.
-6. **A static scan** (:func:`dpgcore.course.scan.scan_source`) of every submitted cell for the
+6. **Answers for the grader's replay.** For every exercise whose verdict is the grader's, each call of the
+   student's function is recorded as plain data (:mod:`dpgcore.checks._replay`); after the notebook's
+   sandbox is gone the grader runs the master's check on them in a process with no student code, and that
+   run decides the exercise, whatever the records above say.
+7. **A static scan** (:func:`dpgcore.course.scan.scan_source`) of every submitted cell for the
    usual ways in: assigning to attributes of library modules, ``sys.modules``,
    ``builtins``, ``setattr`` on modules, frame inspection, ``exec``/``eval``,
    IPython hooks, ``__code__``, rebinding ``checks``, shell escapes.
@@ -261,6 +265,7 @@ def install(plan_json: str) -> None:
             importlib.import_module(name)
         except ImportError:
             pass
+    from dpgcore.checks import _replay  # the kernel has the library loaded; the grader's tools do not import it
     library = {}
     for label, check in plan["checks"].items():
         for name, (module, attr) in check["library"].items():
@@ -272,8 +277,16 @@ def install(plan_json: str) -> None:
         shell = get_ipython()  # noqa: F821 (IPython's builtin in a kernel)
     except NameError:
         shell = None
+    answers_fd = os.open(plan["answers_file"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o600) if plan.get(
+        "answers_file") else None
+
+    def record_answers(entry: dict) -> None:  # plain data for the grader's replay (dpgcore.checks._replay)
+        if answers_fd is not None:
+            os.write(answers_fd, (json.dumps(entry) + "\n").encode("utf-8"))
+
     _STATE.update(plan=plan, user_ns=user_ns, emit=emit, library=library, shell=shell, runs={}, tainted=[],
-                  cell_names={c["sha"]: c["cell"] for c in plan["cells"]}, installed=True)
+                  cell_names={c["sha"]: c["cell"] for c in plan["cells"]}, installed=True,
+                  record_answers=record_answers, replay=_replay)
     if shell is not None:
         shell.events.register("pre_run_cell", _pre_run_cell)
         shell.events.register("post_run_cell", _post_run_cell)
@@ -318,16 +331,27 @@ def run_check(label: str) -> None:
     hits: list[str] = []
     named: list[str] = []
     status, message, error = "passed", "", None
+    replayed = plan_check.get("verdict", "grader") == "grader"  # decided again outside (dpgcore.checks._replay)
+    answers = {"label": label, "calls": {}, "values": {}, "problems": []}
     if changes:
         status, message = "tampered", f"Exercise {label} not graded: {changes[0]}"
         error = AssertionError(message + " (the notebook changed library code before this check)")
     else:
         namespace = dict(_STATE["user_ns"])
         namespace.update({n: _STATE["library"][n] for n in plan_check["library"]})
+        _answers = _STATE["replay"]
         for name in plan_check["student"]:
             value = namespace.get(name)
             if callable(value) and not isinstance(value, (type, types.ModuleType)):
                 namespace[name] = tripwire.wrap(value, plan_check["counterparts"], hits, changes, _verify, named)
+                if replayed:
+                    namespace[name] = _answers.recorder(namespace[name], answers["calls"].setdefault(name, []),
+                                                        answers["problems"])
+            elif replayed and name in namespace:
+                try:
+                    answers["values"][name] = _answers.encode(value)
+                except _answers.Unreplayable as err:
+                    answers["problems"].append(f"`{name}` is {err}")
         try:
             exec(compile(plan_check["source"], f"<check of Exercise {label}>", "exec"), namespace)
         except AssertionError as err:
@@ -358,6 +382,8 @@ def run_check(label: str) -> None:
             status = "review"
             message = (f"Exercise {label} passed; its code names the library's own implementation "
                        f"({', '.join(n for n in named if n not in hits)}) without calling it: marked for review")
+    if not changes and replayed:
+        _STATE["record_answers"](answers)
     emit("check", label=label, status=status, message=message[:2000], findings=changes[:5], library=hits + named,
          seconds=round(time.perf_counter() - start, 3))
     if status == "review":

@@ -26,6 +26,7 @@ __all__ = ["STATUSES", "SCORING", "GradeRow", "Exercise", "master_exercises", "i
 STATUSES = ("passed", "review", "failed", "tampered", "library", "timed out", "kernel died", "not reached",
             "unreadable", "no master", "error")
 SCORING = ("passed", "review")  # the statuses that earn the exercise's points
+VERDICTS = ("grader", "kernel")  # where an exercise's verdict is decided (dpgcore.checks._replay)
 
 
 _CHECK_FIRST_LINE = re.compile(r"^\s*#\s*Check Exercise (\d+\.\d+)\b")
@@ -59,6 +60,7 @@ class Exercise(NamedTuple):
     source: str  # the master's check code
     library: tuple  # counterparts: the library's own implementation of the exercise
     cell_id: str
+    verdict: str = "grader"  # "grader": decided by replaying the recorded answers outside the kernel; "kernel"
 
 
 def master_exercises(master: nbformat.NotebookNode, name: str = "master") -> list[Exercise]:
@@ -90,8 +92,15 @@ def master_exercises(master: nbformat.NotebookNode, name: str = "master") -> lis
                 f"implementation (\"dpgcore.module.function\"), got {library!r}; fix the cell's metadata"
             )
         library = tuple(library)
+        verdict = cell.metadata.get("verdict", "grader")
+        if verdict not in VERDICTS:
+            raise ValueError(
+                f"{name}, cell {index} (Exercise {label}): verdict must be \"grader\" (the answers replayed outside "
+                f"the kernel, the default) or \"kernel\" (its check traces the function), got {verdict!r}; fix the "
+                "cell's metadata"
+            )
         seen.add(label)
-        found.append(Exercise(label, points, cell.source, library, cell.get("id", f"cell-{index}")))
+        found.append(Exercise(label, points, cell.source, library, cell.get("id", f"cell-{index}"), verdict))
     return found
 
 

@@ -32,13 +32,14 @@ from dpgcore.tabular.gradient import (
     sample_dpg_gradients, tanh_linear_policy, trajectory_likelihood_ratio_gradient,
 )
 from dpgcore.tabular.mdp import (
-    Evaluation, FiniteMDP, action_value, action_value_gradient, exact_evaluation, objective, random_mdp,
-    resolvent_solve, state_visitation, transition_matrix, value,
+    Evaluation, FiniteMDP, action_value, action_value_gradient, exact_evaluation, objective, quadratic_softmax_mdp,
+    random_mdp, resolvent_solve, state_visitation, transition_matrix, value,
 )
 from dpgcore.tabular.offpolicy import OffPolicyGradients, behaviour_visitation, offpolicy_gradients, offpolicy_objective
 
 __all__ = [
-    "FiniteMDP", "random_mdp", "Evaluation", "exact_evaluation", "transition_matrix", "value", "action_value",
+    "FiniteMDP", "random_mdp", "quadratic_softmax_mdp", "Evaluation", "exact_evaluation", "transition_matrix", "value",
+    "action_value",
     "action_value_gradient", "state_visitation", "objective", "resolvent_solve",
     "dpg_gradient", "policy_objective", "policy_dpg_gradient", "tanh_linear_policy", "finite_horizon_objective",
     "trajectory_likelihood_ratio_gradient", "sample_dpg_gradients", "gradient_ascent",

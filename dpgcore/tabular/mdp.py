@@ -28,7 +28,7 @@ from dpgcore import _validate
 Array = jax.Array
 
 __all__ = [
-    "FiniteMDP", "random_mdp", "Evaluation", "exact_evaluation", "transition_matrix", "value", "action_value",
+    "FiniteMDP", "random_mdp", "quadratic_softmax_mdp", "Evaluation", "exact_evaluation", "transition_matrix", "value", "action_value",
     "action_value_gradient", "state_visitation", "objective", "resolvent_solve",
 ]
 
@@ -114,6 +114,30 @@ def random_mdp(seed: int = 0, n_states: int = 5, action_dim: int = 2, gamma: flo
     W = jnp.asarray(coupling * rng.normal(size=(n_states, n_states, action_dim)))
     z = jnp.asarray(rng.normal(size=(n_states, n_states)))
     mu0 = rng.dirichlet(np.ones(n_states))
+    return quadratic_softmax_mdp(base, target, curvature, W, z, mu0, gamma)
+
+
+def quadratic_softmax_mdp(base, target, curvature, W, z, mu0, gamma: float) -> FiniteMDP:
+    r"""The MDP of :func:`random_mdp`'s family from its arrays (``mdp.params``, ``mdp.mu0``, ``mdp.gamma``).
+
+    .. math::
+        r(s, a) = b_s - \tfrac12 \sum_i h_{s,i} (a_i - c_{s,i})^2, \qquad
+        P(\cdot \mid s, a) = \operatorname{softmax}(W_s a + z_s)
+
+    Args:
+      base: ``b``, ``(n,)``. target: ``c``, ``(n, m)``. curvature: ``h`` (positive), ``(n, m)``.
+      W: ``(n, n, m)``. z: ``(n, n)``. mu0: initial distribution ``(n,)``. gamma: discount in [0, 1).
+
+    The grader rebuilds a notebook's MDP from these arrays to replay a check outside the kernel
+    (:mod:`dpgcore.checks._replay`); the same arrays give the same MDP.
+    """
+    base, target, curvature, W, z = (jnp.asarray(np.asarray(x, dtype=np.float64)) for x in (base, target, curvature, W, z))
+    n_states, action_dim = np.shape(target) if np.ndim(target) == 2 else (np.size(base), 0)
+    shapes = {"base": (n_states,), "target": (n_states, action_dim), "curvature": (n_states, action_dim),
+              "W": (n_states, n_states, action_dim), "z": (n_states, n_states)}
+    for name, array in dict(base=base, target=target, curvature=curvature, W=W, z=z).items():
+        if array.shape != shapes[name]:
+            raise ValueError(f"{name} must have shape {shapes[name]} (n_states, action_dim from target), got {array.shape}")
 
     def reward(s, a):
         diff = a - target[s]
