@@ -26,6 +26,20 @@ from dpgcore import rl  # noqa: E402
 rl.setup()
 
 
+# The modules that grade whole classes in sandboxes go last. A sandbox reads the compile cache but never writes
+# it (dpgcore/course/sandbox.py), so on a fresh machine it compiles everything unless trusted runs filled the
+# cache first; by the end, tests/test_sections.py has run every master's sections and the check tests every
+# check, as `make course` would for an instructor. pytest-xdist hands out work in collection order.
+GRADING_GROUPS = ("graded-masters", "graded-released", "graded-class", "cluster")
+
+
+def pytest_collection_modifyitems(items):
+    def grades_a_class(item):
+        return any(mark.args and mark.args[0] in GRADING_GROUPS for mark in item.iter_markers("xdist_group"))
+
+    items[:] = [i for i in items if not grades_a_class(i)] + [i for i in items if grades_a_class(i)]
+
+
 @pytest.fixture
 def rng():
     return __import__("numpy").random.default_rng(20261213)

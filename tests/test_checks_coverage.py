@@ -76,7 +76,9 @@ def test_nine_in_ten_wrong_answers_are_named_and_every_exercise_has_six():
 
 def test_checks_all_holds_every_check_and_every_master_calls_one():
     modules = [importlib.import_module(info.name) for info in pkgutil.walk_packages(checks.__path__, "dpgcore.checks.")]
-    public = {name for module in modules if not module.__name__.endswith("._base") for name in getattr(module, "__all__", [])}
+    # the private modules (_base: what checks are made of; _replay: the grader's replay) export no check
+    public = {name for module in modules if not module.__name__.rsplit(".", 1)[-1].startswith("_")
+              for name in getattr(module, "__all__", [])}
     assert public <= set(checks.__all__), f"checks missing from checks.__all__: {sorted(public - set(checks.__all__))}"
     assert all(callable(getattr(checks, name)) for name in checks.__all__)
     called = {exercise["check"] for exercise in _master_checks().values()}

@@ -124,29 +124,34 @@ def prepare(who: str, name: str, submitted, master: nbformat.NotebookNode, maste
 
 
 def replay(prep: _Prepared, timeout: int = 300) -> dict:
-    """``{label: (status, message)}``: the grader's verdict on the answers the notebook recorded.
+    """``{label: (status, message)}``: the grader's verdict on the answers the notebook recorded, for every
+    exercise whose kernel record scored (the others score nothing whatever a replay says).
 
     Runs after the notebook's sandbox is gone, in a process of its own that runs no student code
     (:mod:`dpgcore.checks._replay`): the master's checks, the real library, the recorded answers as data.
     """
-    if not prep.replayed:
+    # the replay can only take points away, so only what the kernel's records say scored needs one
+    records, _ = scan.read_records(prep.folder / ".dpg-grader-records.jsonl", prep.key)
+    scored = {r.get("label") for r in records if r.get("kind") == "check" and r.get("status") in SCORING}
+    checks = {label: check for label, check in prep.replayed.items() if label in scored}
+    if not checks:
         return {}
     if not (prep.folder / ANSWERS_FILE).is_file():  # no check recorded anything: nothing to start a process for
         return {label: ("failed", f"Exercise {label} not graded: the notebook recorded no answers for its check")
-                for label in prep.replayed}
-    request = json.dumps({"checks": prep.replayed, "answers_file": str(prep.folder / ANSWERS_FILE)})
+                for label in checks}
+    request = json.dumps({"checks": checks, "answers_file": str(prep.folder / ANSWERS_FILE)})
     environment = dict(os.environ)
     environment.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
     try:
         done = subprocess.run([sys.executable, "-m", "dpgcore.checks._replay"], input=request, capture_output=True,
-                              text=True, env=environment, timeout=timeout * max(1, len(prep.replayed)))
+                              text=True, env=environment, timeout=timeout * max(1, len(checks)))
         verdicts = json.loads(done.stdout.strip().splitlines()[-1])
     except (subprocess.TimeoutExpired, ValueError, IndexError) as err:
         reason = "timed out" if isinstance(err, subprocess.TimeoutExpired) else "stopped without a verdict"
         return {label: ("failed", f"Exercise {label} not graded: the grader's replay of its check {reason}")
-                for label in prep.replayed}
+                for label in checks}
     return {label: tuple(verdicts.get(label, ("failed", f"Exercise {label} not graded: no replayed verdict")))
-            for label in prep.replayed}
+            for label in checks}
 
 
 def _reason(text: str) -> tuple[str, str]:
