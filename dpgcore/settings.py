@@ -56,19 +56,23 @@ def workers_per_job(jobs: int) -> int:
     return max(1, _cpus() // _validate.count(jobs, "jobs", what="notebooks run side by side"))
 
 
-def workers() -> int:
-    """The value of ``DPGCORE_WORKERS``: a positive integer; when unset, the CPUs this process may run on."""
-    raw = os.environ.get(WORKERS_VAR)
-    if raw is None:
-        return _cpus()
+def _positive_int(var: str, raw: str, allowed: str, fix: str) -> int:
+    """``raw`` (the text of ``var``) as an integer >= 1, or a one-line error saying what ``var`` allows."""
     try:
         value = int(raw)
     except ValueError:
         value = 0
     if value < 1:
-        raise ValueError(f"{WORKERS_VAR} must be a positive integer (training runs at once), got {raw!r}; "
-                         "unset it for one per CPU")
+        raise ValueError(f"{var} must be {allowed}, got {raw!r}; {fix}")
     return value
+
+
+def workers() -> int:
+    """The value of ``DPGCORE_WORKERS``: a positive integer; when unset, the CPUs this process may run on."""
+    raw = os.environ.get(WORKERS_VAR)
+    if raw is None:
+        return _cpus()
+    return _positive_int(WORKERS_VAR, raw, "a positive integer (training runs at once)", "unset it for one per CPU")
 
 
 def compile_cache_dir() -> Path | None:
@@ -85,14 +89,7 @@ def compile_cache_dir() -> Path | None:
 
 def xla_threads() -> int | None:
     """The XLA CPU pool size ``DPGCORE_XLA_THREADS`` asks for (unset: 1), or None for JAX's own choice (``all``)."""
-    raw = os.environ.get(XLA_THREADS_VAR, "1").strip().lower()
-    if raw == "all":
+    raw = os.environ.get(XLA_THREADS_VAR, "1")
+    if raw.strip().lower() == "all":
         return None
-    try:
-        n = int(raw)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise ValueError(f"{XLA_THREADS_VAR} must be an integer >= 1 or 'all', got {os.environ[XLA_THREADS_VAR]!r}; "
-                         "unset it for one thread")
-    return n
+    return _positive_int(XLA_THREADS_VAR, raw.strip(), "an integer >= 1 or 'all'", "unset it for one thread")

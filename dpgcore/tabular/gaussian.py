@@ -29,8 +29,8 @@ from dpgcore.tabular.mdp import (
     _check_mdp,
     _check_sigma,
     _finite,
-    _generator,
     _sample_next,
+    _sampler_arguments,
     _solve,
 )
 
@@ -174,11 +174,8 @@ def sample_likelihood_ratio_gradients(mdp: FiniteMDP, actions, sigma, key, n_epi
     Returns:
       ``(n_episodes, n_states, action_dim)``.
     """
-    _check_mdp(mdp)
+    rng, n_episodes, horizon = _sampler_arguments(mdp, key, n_episodes, horizon)
     sigma = _check_sigma(sigma)
-    rng = _generator(key)
-    n_episodes = _validate.count(n_episodes, "n_episodes")
-    horizon = _validate.count(horizon, "horizon")
     _validate.fits(float(n_episodes) * (mdp.n_states * mdp.action_dim + 4 * horizon), "n_episodes * horizon",
                    f"{n_episodes} * {horizon}", "the per-episode gradients and the episodes' states, scores and rewards")
     _validate.work(horizon * (n_episodes * (mdp.n_states + mdp.action_dim) * 3e-8 + 1e-4), "n_episodes * horizon",

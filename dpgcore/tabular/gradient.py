@@ -26,10 +26,10 @@ from dpgcore.tabular.mdp import (
     _check_mdp,
     _exact_evaluation,
     _finite,
-    _generator,
     _objective,
     _P_r,
     _sample_next,
+    _sampler_arguments,
     exact_evaluation,
     objective,
 )
@@ -203,10 +203,7 @@ def sample_dpg_gradients(mdp: FiniteMDP, actions, key, n_episodes: int, horizon:
     Returns:
       ``(n_episodes, n_states, action_dim)``.
     """
-    _check_mdp(mdp)
-    rng = _generator(key)
-    n_episodes = _validate.count(n_episodes, "n_episodes")
-    horizon = _validate.count(horizon, "horizon")
+    rng, n_episodes, horizon = _sampler_arguments(mdp, key, n_episodes, horizon)
     _validate.fits(float(n_episodes) * mdp.n_states * mdp.action_dim, "n_episodes", n_episodes, "the per-episode gradients")
     _validate.work(horizon * (n_episodes * (mdp.n_states + mdp.action_dim) * 2e-8 + 2e-5), "n_episodes * horizon",
                    f"{n_episodes} * {horizon}", "the sampled episodes, one host step each")

@@ -259,6 +259,13 @@ def _generator(key) -> np.random.Generator:
     return np.random.default_rng(np.asarray(data, dtype=np.uint32).tolist())
 
 
+def _sampler_arguments(mdp, key, n_episodes, horizon) -> tuple[np.random.Generator, int, int]:
+    """The door of a Monte Carlo sampler: ``mdp`` checked, ``key``'s Generator, ``n_episodes`` and ``horizon`` >= 1."""
+    _check_mdp(mdp)
+    rng = _generator(key)
+    return rng, _validate.count(n_episodes, "n_episodes"), _validate.count(horizon, "horizon")
+
+
 def _sample_next(rng: np.random.Generator, probs: np.ndarray) -> np.ndarray:
     cum = np.cumsum(probs, axis=1)
     u = rng.random(len(probs))[:, None] * cum[:, -1:]
