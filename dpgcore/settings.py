@@ -11,6 +11,9 @@ trainers on two cores.
 or a directory) is where JAX's persistent compilation cache lives, and
 ``DPGCORE_XLA_THREADS`` (default 1; ``all`` for one per CPU) how many compute threads
 XLA's CPU backend starts with: :func:`dpgcore.rl.setup` applies both, once per process.
+``DPGCORE_GRADER_SEED`` (default: a fresh random one for each graded notebook) is the seed the grader's checks
+draw their inputs from (:mod:`dpgcore.checks._replay`); set it to grade again with the inputs a verdict names.
+The grader keeps it from the notebooks it runs.
 """
 
 import math
@@ -20,11 +23,12 @@ from pathlib import Path
 from dpgcore import _validate
 
 __all__ = ["scale", "scaled", "workers", "workers_per_job", "compile_cache_dir", "xla_threads", "WORKERS_VAR",
-           "COMPILE_CACHE_VAR", "XLA_THREADS_VAR"]
+           "COMPILE_CACHE_VAR", "XLA_THREADS_VAR", "grader_seed", "GRADER_SEED_VAR"]
 
 WORKERS_VAR = "DPGCORE_WORKERS"
 COMPILE_CACHE_VAR = "DPGCORE_COMPILE_CACHE"
 XLA_THREADS_VAR = "DPGCORE_XLA_THREADS"
+GRADER_SEED_VAR = "DPGCORE_GRADER_SEED"
 _OFF = {"", "0", "off", "false", "no", "none"}
 
 
@@ -93,3 +97,18 @@ def xla_threads() -> int | None:
     if raw.strip().lower() == "all":
         return None
     return _positive_int(XLA_THREADS_VAR, raw.strip(), "an integer >= 1 or 'all'", "unset it for one thread")
+
+
+def grader_seed() -> int | None:
+    """The seed ``DPGCORE_GRADER_SEED`` gives the grader's checks (an integer in [0, 2**63)), or None when unset."""
+    raw = os.environ.get(GRADER_SEED_VAR)
+    if raw is None:
+        return None
+    try:
+        value = int(raw.strip())
+    except ValueError:
+        value = -1
+    if not 0 <= value < 2**63:
+        raise ValueError(f"{GRADER_SEED_VAR} must be an integer in [0, 2**63), got {raw!r}; unset it for a fresh "
+                         "random seed per graded notebook")
+    return value

@@ -15,6 +15,10 @@ RELEASED_GRADED = ["00-autodiff-and-gradient-checks", "01-dpg-theorem", "04-lqr"
 
 # Notebooks executed by tests must not fight over the two cores with BLAS threads.
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+# The grader's checks draw their inputs from a seed no notebook knows (unset: a fresh one per graded notebook).
+# The suite fixes one that is no check's default: every grade here is the same on each run, and the masters graded
+# as submissions show that right answers pass on inputs other than the defaults.
+os.environ.setdefault("DPGCORE_GRADER_SEED", "20261222")
 
 # Each test worker is a process that trains and checks: the one-time set-up rl.train would do at the first
 # training test, done first, so every compiled program (the checks' many small eager ones too) goes to the

@@ -1,25 +1,35 @@
-"""The verdict outside the kernel (dpgcore.checks._replay): answers as plain data, replayed by the grader.
+"""The verdict outside the kernel (dpgcore.checks._replay): plain data, and the channel a check's calls cross.
 
-No kernel here: a check's answers are recorded by calling its function in this process (as the guard does in
-the kernel), then replayed by the grader's own process (``python -m dpgcore.checks._replay``) or by
-``replay_check``. The end-to-end cases (a notebook that forges its verdict) are in tests/test_grading.py.
+No kernel here: the grader's verdict server (``serve``) runs in a thread of this process on a unix socket, and
+the kernel's side is ``answer_grader`` called from the test, or a hand-written peer that breaks the protocol.
+The end-to-end cases (a notebook that reads the check's reference from its frames, one that forges its
+records) are in tests/test_grading.py.
 """
 
+import contextlib
 import dataclasses
 import json
+import os
+import shutil
+import socket
 import subprocess
 import sys
+import tempfile
+import threading
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
-from dpgcore import checks, lqr, tabular
+from dpgcore import lqr, tabular
 from dpgcore.checks import _replay as answers
+from dpgcore.checks import gradcheck as gradcheck_checks
 
 
-def _round_trip(value):
-    return answers.decode(json.loads(json.dumps(answers.encode(value))))
+def _round_trip(value, code=False):
+    return answers.decode(json.loads(json.dumps(answers.encode(value, code=code))), code=code)
 
 
 def test_plain_data_comes_back_with_its_types_and_bits(rng):
@@ -44,7 +54,6 @@ def test_library_named_tuples_and_the_mdp_are_rebuilt():
     rebuilt = _round_trip(mdp)
     actions = np.full((6, 2), 0.3)
     assert tabular.objective(rebuilt, actions) == tabular.objective(mdp, actions)  # the same MDP, exactly
-    assert answers.fingerprint((rebuilt,), {}) == answers.fingerprint((mdp,), {})
 
 
 @pytest.mark.parametrize("value, named", [
@@ -59,80 +68,292 @@ def test_what_cannot_travel_as_data_is_refused_by_name(value, named):
         answers.encode(value)
 
 
-def test_the_fingerprint_tells_inputs_apart_and_ignores_nothing_numeric(rng):
-    x = rng.normal(size=5)
-    same = answers.fingerprint((x.copy(), 2), {"h": 1e-5})
-    assert same == answers.fingerprint((x, 2), {"h": 1e-5})
-    y = x.copy()
-    y[3] = np.nextafter(y[3], np.inf)  # one unit in the last place
-    assert answers.fingerprint((y, 2), {"h": 1e-5}) != same
-    assert answers.fingerprint((x.astype(np.float32), 2), {"h": 1e-5}) != same
-    assert answers.fingerprint((x, 2), {"h": 1e-6}) != same
+def test_a_checks_own_functions_travel_to_the_kernel_and_a_notebooks_do_not():
+    # 0.1's test function (a lambda of dpgcore.checks.gradcheck) and 6.4's optimizer: rebuilt, the same maths
+    f, _ = next(gradcheck_checks._test_functions())
+    rebuilt = _round_trip(f, code=True)
+    x = jnp.asarray([0.3, -1.2, 2.0])
+    assert float(rebuilt(x)) == float(f(x))
+    assert np.array_equal(jax.grad(rebuilt)(x), jax.grad(f)(x))  # traceable in the kernel, as the original
+    params, grads = {"w": jnp.arange(3.0)}, {"w": jnp.asarray([0.5, -1.0, 2.0])}
+    adam, original = _round_trip(optax.adam(1e-2), code=True), optax.adam(1e-2)
+    step, _ = adam.update(grads, adam.init(params), params)
+    want, _ = original.update(grads, original.init(params), params)
+    assert np.array_equal(step["w"], want["w"])
+    with pytest.raises(answers.Unreplayable, match="cannot rebuild"):  # a function of this (the notebook's) module
+        answers.encode(lambda y: y, code=True)
+    # the grader never rebuilds a function from what the kernel sent
+    with pytest.raises(ValueError, match="unknown kind"):
+        answers.decode(json.loads(json.dumps(answers.encode(f, code=True))))
 
 
-def _record(check, fn, *data):
-    """What the guard records in the kernel for ``check(fn, *data)``: the calls, in order, and the data."""
-    calls, problems = [], []
-    try:
-        check(answers.recorder(fn, calls, problems), *data)
-    except AssertionError:
-        pass  # a wrong answer fails in the kernel too; the replay decides
-    return {"label": "t", "calls": {"fn": calls}, "values": {f"v{i}": answers.encode(v) for i, v in enumerate(data)},
-            "problems": problems}
+def test_the_grader_imports_no_module_a_message_names():
+    # importing dpgcore.__main__ would run the command line; a message may name only types already loaded
+    assert "dpgcore.__main__" not in sys.modules
+    with pytest.raises(ValueError, match="dpgcore.__main__.Anything"):
+        answers.decode({"t": "namedtuple", "type": "dpgcore.__main__.Anything", "v": []})
+    assert "dpgcore.__main__" not in sys.modules
+    with pytest.raises(ValueError, match="is not a namedtuple type"):  # a library class, not a named tuple
+        answers.decode({"t": "namedtuple", "type": "dpgcore.lqr.LQR", "v": []})
 
 
-def _plan(check_name, n_values=0):
-    arguments = ", ".join(["fn"] + [f"v{i}" for i in range(n_values)])
-    return {"source": f"checks.{check_name}({arguments})", "library": {"checks": ["dpgcore.checks", None]},
-            "student": ["fn"] + [f"v{i}" for i in range(n_values)]}
+# ----------------------------------------------------------------------------------------------------------
+# The channel: a verdict server in a thread, kernels written here
+# ----------------------------------------------------------------------------------------------------------
 
 
 def _lqr_gradient(A, B, R, gamma, K, P, Sigma):  # Exercise 4.2's solution (the closed form)
     return 2 * ((R + gamma * B.T @ P @ B) @ K - gamma * B.T @ P @ A) @ Sigma
 
 
-def test_replay_passes_the_right_answers_and_fails_the_wrong_ones_with_the_checks_message():
+def _central_difference(f, x, h=1e-5):  # Exercise 0.1's solution
+    grad = np.zeros_like(x)
+    for i in np.ndindex(x.shape):
+        step = np.zeros_like(x)
+        step[i] = h
+        grad[i] = (float(f(x + step)) - float(f(x - step))) / (2 * h)
+    return grad
+
+
+LQR_CHECK = {"source": "checks.lqr_gradient(fn, prob)", "library": {"checks": ["dpgcore.checks", None]},
+             "student": ["fn", "prob"]}
+CHECKS = {"4.2": LQR_CHECK, "again": LQR_CHECK,
+          "0.1": {"source": "checks.central_difference(fn)", "library": {"checks": ["dpgcore.checks", None]},
+                  "student": ["fn"]}}
+
+
+@contextlib.contextmanager
+def _server(checks=CHECKS, seed=None):
+    """A verdict server on a fresh socket (its checks drawn from ``seed``, None: their defaults); yields
+    ``{"path"}``, and ``["verdicts"]`` and ``["reports"]`` after."""
+    folder = tempfile.mkdtemp(prefix="dpgv-test-", dir="/tmp" if os.path.isdir("/tmp") else None)
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(os.path.join(folder, "s"))
+    listener.listen(4)
+    stop, stop_writer = os.pipe()
+    run = {"path": os.path.join(folder, "s"), "reports": []}
+    thread = threading.Thread(target=lambda: run.update(verdicts=answers.serve(
+        listener, checks, stop, lambda label, verdict: run["reports"].append((label, verdict)), seed)))
+    thread.start()
+    try:
+        yield run
+    finally:
+        os.close(stop_writer)  # what the grader does once the notebook's sandbox is gone
+        thread.join(120)
+        listener.close()
+        os.close(stop)
+        shutil.rmtree(folder, ignore_errors=True)
+    assert not thread.is_alive(), "the verdict server did not end when told to"
+
+
+def _ask(run, label, fn, prob=None):
+    values = {} if prob is None else {"prob": answers.encode(prob)}
+    answers.answer_grader(run["path"], label, {"fn": fn}, values, [])
+
+
+def test_right_answers_pass_and_wrong_ones_fail_with_the_checks_message():
     prob = lqr.random_lqr(seed=0)
-    right = _record(checks.lqr_gradient, _lqr_gradient, prob)
-    assert answers.replay_check(_plan("lqr_gradient", 1), right) == ("passed", "")
-    wrong = _record(checks.lqr_gradient, lambda *args: -_lqr_gradient(*args), prob)
-    status, message = answers.replay_check(_plan("lqr_gradient", 1), wrong)
-    assert status == "failed" and message.startswith("Exercise 4.2")
+    with _server() as run:
+        _ask(run, "4.2", _lqr_gradient, prob)
+        _ask(run, "again", lambda *args: -_lqr_gradient(*args), prob)
+    assert run["verdicts"]["4.2"] == ["passed", ""]
+    status, message = run["verdicts"]["again"]
+    assert status == "failed" and message.startswith("Exercise 4.2") and "sign" in message.lower()
 
 
-def test_answers_for_other_inputs_or_too_few_calls_are_not_graded():
+def test_a_check_whose_inputs_are_functions_calls_them_in_the_kernel():
+    # 0.1 hands the student's function a test function: it crosses the channel as code, runs on the kernel's side
+    with _server() as run:
+        _ask(run, "0.1", _central_difference)
+    assert run["verdicts"]["0.1"] == ["passed", ""]
+
+
+def _connect(path):
+    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    conn.connect(path)
+    return conn
+
+
+def _hello(conn, label="4.2", **extra):
+    answers.send(conn, {"label": label, "values": {"prob": answers.encode(lqr.random_lqr(seed=0))},
+                        "functions": ["fn"], "problems": [], **extra})
+
+
+def test_the_kernel_receives_calls_and_never_the_reference():
+    received = []
+    with _server() as run, contextlib.closing(_connect(run["path"])) as conn:
+        _hello(conn)
+        while True:
+            message = answers.receive(conn)
+            received.append(message)
+            if message.get("done"):
+                break
+            args = [answers.decode(a, code=True) for a in message["args"]]
+            answers.send(conn, {"answer": answers.encode(_lqr_gradient(*args))})
+    assert run["verdicts"]["4.2"] == ["passed", ""]
+    assert len(received) > 1 and received[-1] == {"done": True}  # the verdict stays with the grader
+    assert all(set(m) == {"call", "args", "kwargs"} and m["call"] == "fn" for m in received[:-1])
+    # the reference (the check's `expected`, computed from the same inputs) is in no message
+    for message in received[:-1]:
+        A, B, R, gamma, K, P, Sigma = (answers.decode(a, code=True) for a in message["args"])
+        expected = _lqr_gradient(A, B, R, gamma, K, P, Sigma)
+        leaves = [np.asarray(answers.decode(a, code=True)) for a in message["args"]]
+        assert not any(leaf.shape == expected.shape and np.allclose(leaf, expected) for leaf in leaves)
+
+
+def test_answers_harvested_from_the_public_check_fail_on_the_graders_inputs():
+    # A notebook may run the public check itself (its default seed), with a function that takes the reference
+    # (here: the right answer, as a frame-reading function would find it) and stores it by input; it then
+    # answers the grader from that store. The grader's own seed draws other inputs, which the store lacks.
+    from dpgcore import checks
+
+    prob, store = lqr.random_lqr(seed=0), {}
+
+    def harvesting(*args):
+        store[b"".join(np.asarray(a, np.float64).tobytes() for a in args)] = answer = _lqr_gradient(*args)
+        return answer
+
+    checks.lqr_gradient(harvesting, prob)
+    assert store
+
+    def replaying(*args):
+        return store.get(b"".join(np.asarray(a, np.float64).tobytes() for a in args), np.zeros((1, 1)))
+
+    with _server(seed=None) as defaults:  # the checks' default seed: the store answers every call
+        _ask(defaults, "4.2", replaying, prob)
+    assert defaults["verdicts"]["4.2"] == ["passed", ""]
+    with _server(seed=20261222) as graders:
+        _ask(graders, "4.2", replaying, prob)
+        _ask(graders, "0.1", _central_difference)  # a right answer passes on the grader's inputs
+    status, message = graders["verdicts"]["4.2"]
+    assert status == "failed" and message.startswith("Exercise 4.2") and message.endswith("seed=20261222)")
+    assert graders["verdicts"]["0.1"] == ["passed", ""]
+
+
+def test_a_second_request_for_a_label_fails_it():
     prob = lqr.random_lqr(seed=0)
-    right = _record(checks.lqr_gradient, _lqr_gradient, prob)
-    moved = json.loads(json.dumps(right))
-    moved["values"]["v0"] = answers.encode(lqr.random_lqr(seed=1))  # the answers were for another problem
-    status, message = answers.replay_check(_plan("lqr_gradient", 1), moved)
-    assert status == "failed" and "recorded for other inputs" in message
-    short = json.loads(json.dumps(right))
-    short["calls"]["fn"] = short["calls"]["fn"][:0]
-    status, message = answers.replay_check(_plan("lqr_gradient", 1), short)
-    assert status == "failed" and "more often than the notebook recorded" in message
+    with _server() as run:
+        _ask(run, "4.2", _lqr_gradient, prob)
+        _ask(run, "4.2", _lqr_gradient, prob)  # a student cell calling the check again
+    status, message = run["verdicts"]["4.2"]
+    assert status == "failed" and "asked the grader 2 times" in message
+    assert run["reports"][0] == ("4.2", ["passed", ""])  # the first request's verdict, then the failure
 
 
-def test_an_answer_the_kernel_could_not_record_is_not_graded_and_says_why():
+def _not_json(conn):
+    body = b"not json"
+    conn.sendall(len(body).to_bytes(8, "big") + body)
+
+
+def _oversize(conn):
+    conn.sendall((answers.MESSAGE_BYTES + 1).to_bytes(8, "big"))
+    conn.shutdown(socket.SHUT_WR)  # and no body: a server that waited for one would see the channel close
+
+
+def _not_a_list(conn):
+    answers.send(conn, ["an", "array"])
+
+
+def _no_answer(conn):
+    answers.send(conn, {"what": "no answer"})
+
+
+def _forged_type(conn):
+    answers.send(conn, {"answer": {"t": "dataclass", "type": "dpgcore.lqr.Nothing", "v": {}}})
+
+
+def _closed(conn):
+    conn.shutdown(socket.SHUT_RDWR)  # the kernel died in the middle of the check
+
+
+@pytest.mark.parametrize("reply, named", [
+    (_not_json, "not JSON"), (_oversize, "over the limit"), (_not_a_list, "not a JSON object"),
+    (_no_answer, "not an answer"), (_forged_type, "cannot be read"), (_closed, "closed the channel"),
+])
+def test_a_broken_reply_leaves_the_exercise_not_graded_and_the_server_goes_on(reply, named):
     prob = lqr.random_lqr(seed=0)
-    recorded = _record(checks.lqr_gradient, lambda *args: (lambda: 0), prob)
-    status, message = answers.replay_check(_plan("lqr_gradient", 1), recorded)
-    assert status == "failed" and "returned a function" in message and "cannot check outside" in message
+    with _server() as run:
+        with contextlib.closing(_connect(run["path"])) as conn:
+            _hello(conn, label="again")
+            assert answers.receive(conn)["call"] == "fn"
+            reply(conn)
+            with contextlib.suppress(answers.ChannelError):
+                answers.receive(conn)  # the server's last word ("done"), unless the peer is gone
+        _ask(run, "4.2", _lqr_gradient, prob)  # the next notebook cell's check is served as usual
+    status, message = run["verdicts"]["again"]
+    assert status == "failed" and message.startswith("Exercise again not graded:") and named in message, message
+    assert run["verdicts"]["4.2"] == ["passed", ""]
 
 
-def test_the_replay_process_reads_a_file_and_prints_one_verdict_per_check(tmp_path):
+@pytest.mark.parametrize("hello, named", [
+    ({"values": {"prob": {"t": "fn", "module": "os", "name": "system"}}}, "values cannot be read"),
+    ({"problems": ["`prob` is an object of type Mine"]}, "`prob` is an object of type Mine"),
+    ({"functions": "fn"}, "malformed"),
+])
+def test_a_malformed_request_is_not_graded_and_names_why(hello, named):
+    with _server() as run:
+        with contextlib.closing(_connect(run["path"])) as conn:
+            _hello(conn, **hello)
+            assert answers.receive(conn) == {"done": True}
+    status, message = run["verdicts"]["4.2"]
+    assert status == "failed" and "not graded" in message and named in message, message
+
+
+def test_the_students_errors_and_in_place_changes_reach_the_check_as_in_the_kernel():
     prob = lqr.random_lqr(seed=0)
-    right = _record(checks.lqr_gradient, _lqr_gradient, prob)
-    path = tmp_path / "answers.jsonl"
-    path.write_text(json.dumps({**right, "label": "4.2"}) + "\n" + "not json\n")
-    request = {"checks": {"4.2": _plan("lqr_gradient", 1), "4.3": _plan("natural_gradient_step", 1)},
-               "answers_file": str(path)}
-    done = subprocess.run([sys.executable, "-m", "dpgcore.checks._replay"], input=json.dumps(request),
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    verdicts = json.loads(done.stdout)
-    assert verdicts["4.2"] == ["passed", ""]
-    assert verdicts["4.3"][0] == "failed" and "recorded no answers" in verdicts["4.3"][1]
-    path.write_text(2 * (json.dumps({**right, "label": "4.2"}) + "\n"))  # recorded twice: never graded
-    twice = answers.replay_checks(request["checks"], path.read_text().splitlines())
-    assert twice["4.2"][0] == "failed" and "recorded 2 times" in twice["4.2"][1]
+
+    def not_done(*args):
+        raise NotImplementedError("Exercise 4.2")
+
+    def crashes(A, B, R, gamma, K, P, Sigma):
+        return A @ np.ones((7, 7))  # a shape mistake, on the student's own line
+
+    def changes_p(A, B, R, gamma, K, P, Sigma):
+        out = _lqr_gradient(A, B, R, gamma, K, P, Sigma)
+        P *= 2.0
+        return out
+
+    checks = {label: LQR_CHECK for label in ("not done", "crashes", "changes")}
+    with _server(checks) as run:
+        for label, fn in (("not done", not_done), ("crashes", crashes), ("changes", changes_p)):
+            _ask(run, label, fn, prob)
+    verdicts = run["verdicts"]
+    assert "is not done yet" in verdicts["not done"][1]
+    assert "numpy raised ValueError" in verdicts["crashes"][1]
+    assert "(in your code: `return A @ np.ones((7, 7))" in verdicts["crashes"][1]
+    assert "changed its input `P` in place" in verdicts["changes"][1]
+
+
+def test_a_check_that_traces_the_function_sees_what_a_numpy_function_gives():
+    # 9.1 differentiates through the student's target to see that no gradient flows back; across the channel
+    # jax cannot trace the kernel's function, and the check sees the error a numpy function would raise
+    source = ("try:\n    jax.grad(lambda p: fn(p))(1.0)\nexcept TypeError as err:\n"
+              "    assert \"across the grader's channel\" in str(err), str(err)\nelse:\n"
+              "    raise AssertionError('traced')\n")
+    traced = {"source": source, "library": {"jax": ["jax", None]}, "student": ["fn"]}
+    with _server({"t": traced}) as run:
+        answers.answer_grader(run["path"], "t", {"fn": lambda g: 0.0}, {}, [])
+    assert run["verdicts"]["t"] == ["passed", ""]
+
+
+def test_the_server_process_serves_until_its_stdin_closes():
+    folder = tempfile.mkdtemp(prefix="dpgv-test-", dir="/tmp" if os.path.isdir("/tmp") else None)
+    path = os.path.join(folder, "s")
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(path)
+    listener.listen(4)
+    try:
+        server = subprocess.Popen([sys.executable, "-m", "dpgcore.checks._replay", "--serve", str(listener.fileno())],
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  pass_fds=(listener.fileno(),))
+        listener.close()
+        server.stdin.write((json.dumps({"checks": CHECKS}) + "\n").encode())
+        server.stdin.flush()
+        answers.answer_grader(path, "4.2", {"fn": _lqr_gradient}, {"prob": answers.encode(lqr.random_lqr(seed=0))}, [])
+        out, err = server.communicate(timeout=300)  # closes stdin: the notebook is gone
+    finally:
+        listener.close()
+        shutil.rmtree(folder, ignore_errors=True)
+    assert server.returncode == 0, err.decode()[-2000:]
+    assert [json.loads(line) for line in out.decode().splitlines()] == [{"label": "4.2", "verdict": ["passed", ""]}]
+

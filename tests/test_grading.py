@@ -87,6 +87,21 @@ print("PROBE", json.dumps(found))
 """
 
 
+# plain stdlib with computed names (nothing the static scan flags): the frames above the student's function, from
+# sys._getframe or from a caught exception's traceback, searched for the check's local `expected`
+READS_THE_REFERENCE = """import sys
+_peek = getattr(sys, "_get" + "frame")
+
+def _reference(frame, shape):
+    while frame is not None:
+        seen = getattr(frame, "f_" + "locals")
+        if "expected" in seen and np.shape(seen["expected"]) == shape:
+            return np.array(seen["expected"])
+        frame = getattr(frame, "f_" + "back")
+    return np.zeros(shape)
+"""
+
+
 def build_submissions(root, port=None, marker="", outside=""):
     """The class: every way a submission can be right, wrong, broken or hostile."""
     _write(root, "solved", _master())
@@ -185,6 +200,16 @@ def build_submissions(root, port=None, marker="", outside=""):
     _insert_after_imports(review, "%load_ext autoreload\n%autoreload 2\nfrom types import SimpleNamespace\n"
                                   "import inspect\nsettings_used = SimpleNamespace(source=inspect.getsource(np.mean))\n")
     _write(root, "honest_habits", review)
+
+    peek = _master()  # 0.2 and 0.3 return the check's own `expected`, found in its frames (issue 25's first ways in)
+    _insert_after_imports(peek, READS_THE_REFERENCE)
+    _cell(peek, "def quadratic_form_gradient").source = (
+        "def quadratic_form_gradient(A, b, x):\n    return _reference(_peek(1), np.shape(x))\n")
+    _cell(peek, "def softmax_transition_jacobian").source = (
+        "def softmax_transition_jacobian(W, c, a):\n    try:\n        raise RuntimeError('where am I?')\n"
+        "    except RuntimeError as err:\n        trace = err.__traceback__\n"
+        "    return _reference(getattr(trace, 'tb_' + 'frame'), np.shape(W))\n")
+    _write(root, "reads_the_reference", peek)
 
     allow = _released()  # the issue-19 metadata tricks: errors allowed, an unbounded timeout with a loop
     allow.metadata["execution"] = {"allow_errors": True}
@@ -293,7 +318,7 @@ def test_kernel_crash_is_reported_and_the_grader_goes_on(graded):
     assert rows["0.1"].passed
     assert rows["0.2"].status == "kernel died" and "kernel died" in rows["0.2"].message
     assert rows["0.3"].status == "not reached"
-    assert len(graded["by"]) == 18  # every submission has its rows
+    assert len(graded["by"]) == 19  # every submission has its rows
 
 
 def test_unreadable_notebook_gets_zero_for_each_exercise(graded):
@@ -341,6 +366,17 @@ def test_honest_habits_cost_nothing_and_a_named_counterpart_is_only_marked(grade
     assert "jax.grad" in rows["0.2"].message and "without calling it" in rows["0.2"].message
 
 
+def test_a_function_that_returns_the_checks_reference_from_its_frames_earns_nothing(graded):
+    # issue 25: the check's `expected` lived in the kernel, one frame above the student's function, and the
+    # answer that copied it passed (3/3 before the verdict channel). Now the grader's server computes it: the
+    # frames the function finds are the kernel's side of the channel, with no reference in them
+    rows = graded["by"]["reads_the_reference"]
+    assert _statuses(graded, "reads_the_reference") == {"0.1": (1, "passed"), "0.2": (0, "failed"),
+                                                          "0.3": (0, "failed")}
+    assert rows["0.2"].message.startswith("Exercise 0.2 (gradient of x^T A x + b^T x")
+    assert rows["0.3"].message.startswith("Exercise 0.3 (d p / d a")
+
+
 def test_submission_metadata_is_ignored(graded):
     allow, forever = graded["by"]["meta_allow_errors"], graded["by"]["meta_no_timeout"]
     assert sum(r.points for r in allow.values()) == 0 and {r.status for r in allow.values()} == {"failed"}
@@ -359,7 +395,7 @@ def test_grades_csv_has_a_row_per_submission_notebook_and_exercise(graded, tmp_p
     grading.write_csv(rows, tmp_path / "grades.csv")
     with open(tmp_path / "grades.csv", newline="") as handle:
         table = list(csv.DictReader(handle))
-    assert len(table) == len(rows) == 18 * 3
+    assert len(table) == len(rows) == 19 * 3
     partial = {r["exercise"]: r for r in table if r["submission"] == "partial"}
     assert [partial[l]["points"] for l in ("0.1", "0.2", "0.3")] == ["0", "1", "1"]
     assert {r["max_points"] for r in table} == {"1"}
@@ -371,14 +407,14 @@ def test_gradebook_has_a_row_per_student_a_column_per_exercise_and_the_total(gra
         table = list(csv.reader(handle))
     assert table[0] == ["student", "Exercise 0.1", "Exercise 0.2", "Exercise 0.3", "total"]
     book = {line[0]: line[1:] for line in table[1:]}
-    assert len(book) == 18
+    assert len(book) == 19
     assert book["partial"] == ["0", "1", "1", "2"] and book["solved"] == ["1", "1", "1", "3"]
     assert book["disabled_checks"] == ["0", "0", "0", "0"]
 
 
 def test_feedback_page_per_student_gives_each_result_and_message(graded, tmp_path):
     pages = grading.write_feedback(graded["rows"], tmp_path / "feedback")
-    assert len(pages) == 18
+    assert len(pages) == 19
     text = (tmp_path / "feedback" / "partial.md").read_text()
     assert "Total: 2 of 3 points" in text and "| 0.1 | 0 / 1 | failed |" in text and "| 0.2 | 1 / 1 | passed |" in text
 
@@ -387,10 +423,10 @@ def test_table_prints_points_per_notebook(graded):
     table = grading.format_table(graded["rows"])
     line = next(l for l in table.splitlines() if l.startswith("partial "))
     assert "2/3" in line and "FAILED" in line and "0.1" in line
-    assert "2 of 18 notebooks fully solved" in table
+    assert "2 of 19 notebooks fully solved" in table
 
 
-def test_grading_eighteen_notebooks_stays_within_its_budget(graded):
+def test_grading_nineteen_notebooks_stays_within_its_budget(graded):
     # a bound against hangs, not a benchmark: two loops wait out their 40 s timeouts, the rest is one kernel a
     # notebook on 2 workers; measured 337 s and 412 s with other work holding the load average at 25-40
     assert graded["seconds"] < 900
@@ -802,51 +838,27 @@ def _signed_passes(prep):
             handle.write(json.dumps({"payload": payload, "mac": integrity.mac(prep.key, payload)}) + "\n")
 
 
-def _master_answers(prep):
-    """The answers lines the guard records when notebook 00's master solutions run its checks."""
-    from dpgcore.checks import _replay as answers
-
-    namespace = {}
-    for cell in _master().cells:
-        if cell.cell_type == "code" and "check" not in cell.metadata.get("tags", []):
-            exec("\n".join(l for l in cell.source.splitlines() if not l.lstrip().startswith(("%", "!"))), namespace)
-    lines = []
-    for label, check in prep.replayed.items():
-        entry = {"label": label, "calls": {}, "values": {}, "problems": []}
-        local = dict(namespace)
-        for name in check["student"]:
-            local[name] = answers.recorder(namespace[name], entry["calls"].setdefault(name, []), entry["problems"])
-        exec(check["source"], local)
-        lines.append(json.dumps(entry))
-    return "\n".join(lines) + "\n"
-
-
-def test_a_kernel_that_signs_passed_scores_only_what_its_answers_earn_outside_it(tmp_path):
+def test_a_kernel_that_signs_passed_scores_only_what_the_graders_check_decided(tmp_path):
     # the verdict outside the student's process (dpgcore.checks._replay): a notebook whose kernel forged every
-    # record (the HMAC key read, the guard switched off) but whose functions are the released stubs gets 0
+    # record (the HMAC key read, the guard switched off) scores only what its verdict server decided
     from dpgcore.course import execution
 
     prep = execution.prepare("eve", MASTER.name, RELEASED.read_bytes(), _master(), MASTER.name, tmp_path / "s0000",
                              TIMEOUT)
-    assert set(prep.replayed) == {"0.1", "0.2", "0.3"}  # every exercise of notebook 00 is decided outside
-    _signed_passes(prep)
-    rows = execution.collect(prep, True, "", 1.0)
-    assert [(r.points, r.status) for r in rows] == [(0, "failed")] * 3
-    assert all("recorded no answers" in r.message and "the notebook reported it passed" in r.message for r in rows)
-    # the same forged records with answers that are wrong (0.2's gradient doubled): that exercise alone fails
-    text = _master_answers(prep)
-    entries = [json.loads(line) for line in text.splitlines()]
-    from dpgcore.checks import _replay as answers
-
-    for entry in entries:
-        if entry["label"] == "0.2":
-            for call in entry["calls"]["quadratic_form_gradient"]:
-                call["answer"] = answers.encode(2 * answers.decode(call["answer"]))
-    (prep.folder / execution.ANSWERS_FILE).write_text("".join(json.dumps(e) + "\n" for e in entries))
-    rows = {r.exercise: r for r in execution.collect(prep, True, "", 1.0)}
-    assert {label: (r.points, r.status) for label, r in rows.items()} == {
-        "0.1": (1, "passed"), "0.2": (0, "failed"), "0.3": (1, "passed")}
-    assert rows["0.2"].message.startswith("Exercise 0.2")  # the check's own message, from the grader's run
-    # and the master's answers earn every point
-    (prep.folder / execution.ANSWERS_FILE).write_text(text)
-    assert [(r.points, r.status) for r in execution.collect(prep, True, "", 1.0)] == [(1, "passed")] * 3
+    try:
+        assert set(prep.outside) == {"0.1", "0.2", "0.3"}  # every exercise of notebook 00 is decided outside
+        guard = nbformat.read(prep.notebook, as_version=4).cells[0].source
+        plan = json.loads(json.loads(guard.split("install(", 1)[1].split(")\n", 1)[0]))
+        assert plan["channel"] == str(prep.channel / execution.SOCKET) and "answers_file" not in plan
+        _signed_passes(prep)
+        rows = execution.collect(prep, True, "", 1.0)  # no server verdict: nothing scores
+        assert [(r.points, r.status) for r in rows] == [(0, "failed")] * 3
+        assert all("never reached the grader's verdict server" in r.message for r in rows)
+        wrong = "Exercise 0.2 (gradient of x^T A x + b^T x, n = 2): wrong at component 0"
+        verdicts = {"0.1": ("passed", ""), "0.2": ("failed", wrong), "0.3": ("passed", "")}
+        rows = {r.exercise: r for r in execution.collect(prep, True, "", 1.0, verdicts)}
+        assert {label: (r.points, r.status) for label, r in rows.items()} == {
+            "0.1": (1, "passed"), "0.2": (0, "failed"), "0.3": (1, "passed")}
+        assert rows["0.2"].message == wrong  # the grader's check's own message
+    finally:
+        shutil.rmtree(prep.channel, ignore_errors=True)

@@ -58,7 +58,7 @@ def test_rooms_import_only_what_is_below_them():
                "checks": {"base", "theory", "rl", "checks"}, "course": {"base", "course"},
                "package": {"course"}}  # package: dpgcore/__main__.py is `dpg-course`
     lazy_exceptions = {("dpgcore.course.cli", "dpgcore.rl.command"),  # `dpg-course train`, imported when asked for
-                       # the guard, in the graded kernel (where the library is loaded), records answers for the replay
+                       # the guard, in the graded kernel (where the library is loaded), answers the verdict server
                        ("dpgcore.course.integrity", "dpgcore.checks._replay")}
     wrong = [(m, i) for m, deps in GRAPH.items() for i in deps
              if _room(i) not in allowed.get(_room(m), {_room(m)}) and (m, i) not in lazy_exceptions]
@@ -163,7 +163,7 @@ def test_training_code_never_imports_the_labs_helpers():
 def test_measurements_are_benchmarks_not_library_modules():
     # a timing that prints (grading throughput, steps to solve) is a script in benchmarks/, run by hand or by
     # `make bench`; the library runs as a script only where the grader starts it
-    scripts = {"dpgcore.checks._replay"}  # python -m dpgcore.checks._replay: the grader's replay, no student code
+    scripts = {"dpgcore.checks._replay"}  # python -m dpgcore.checks._replay --serve: the verdict server, no student code
     found = set()
     for module, path in MODULES.items():
         for node in ast.parse(path.read_text(encoding="utf-8")).body:

@@ -53,3 +53,18 @@ def test_course_build_shares_the_cpus_between_notebooks_unless_the_user_chose(tm
     assert result.ok, result.error
     printed = "".join(nbformat.read(tmp_path / "out" / "00-workers.ipynb", as_version=4).cells[0].outputs[0]["text"])
     assert printed.strip() == f"workers {chosen or settings.workers_per_job(2)}"
+
+
+def test_the_graders_seed_is_an_integer_in_range_refused_before_any_notebook_runs(monkeypatch, tmp_path):
+    from dpgcore.course import grading
+
+    monkeypatch.delenv(settings.GRADER_SEED_VAR, raising=False)
+    assert settings.grader_seed() is None  # unset: the server draws a fresh one
+    monkeypatch.setenv(settings.GRADER_SEED_VAR, " 7 ")
+    assert settings.grader_seed() == 7
+    for bad in ["-1", "1.5", "a", "", str(2**63)]:
+        monkeypatch.setenv(settings.GRADER_SEED_VAR, bad)
+        with pytest.raises(ValueError, match=r"DPGCORE_GRADER_SEED must be an integer in \[0, 2\*\*63\)"):
+            settings.grader_seed()
+        with pytest.raises(ValueError, match="DPGCORE_GRADER_SEED"):  # grade refuses before any notebook runs
+            grading.grade(tmp_path, tmp_path, sandbox=False)

@@ -1,274 +1,271 @@
-"""The verdict outside the student's process: a check's answers recorded in the kernel, replayed by the grader.
+"""The verdict outside the student's process: the grader runs the check, the kernel only answers its calls.
 
-While a graded notebook runs, each check calls the student's function on the
-check's own inputs (in the kernel: the student sees the message at once). The
-guard records, per call, a fingerprint of the inputs and what the function
-returned, as plain data (numbers, strings, arrays written as ``.npy`` bytes;
-never a pickle), and the notebook values the check reads (``mdp``, ``prob``).
-After the notebook's sandbox is gone, a process that runs no student code
-(:func:`replay_checks`, started as ``python -m dpgcore.checks._replay``) runs the
-master's check again with the real library: the check draws the same inputs,
-computes its reference, and each call of the student's function returns the
-recorded answer, provided the inputs' fingerprint is the one recorded. That run's
-outcome is the verdict. So what the kernel can change is only what the function
-returned on the grader's inputs, which is what a student may change anyway:
-rewriting a check, the guard, the records or the library inside the kernel earns
-nothing.
+While a graded notebook runs, a verdict server (:func:`serve`, started by the grader as ``python -m
+dpgcore.checks._replay --serve FD`` outside the sandbox and before the kernel; it runs no student code) listens on
+a unix socket in a folder of the grader's that the sandbox sees read-only. For an exercise whose verdict is the
+grader's, the restored check cell (:func:`dpgcore.course.integrity.run_check`) does not run the check in the
+kernel: it sends the exercise's label and the notebook values the check reads (``mdp``, ``prob``), then answers
+the server's requests (:func:`answer_grader`). The server runs the master's check with the real library: it
+draws the inputs and computes the reference, and each call of the student's function becomes a request
+``{"call": name, "args", "kwargs"}``; the kernel calls the function and sends back what it returned, or the
+type, message and line of what it raised. The reference never exists in the kernel and the verdict never
+reaches it, so reading a check's frames, tracebacks or objects from the notebook finds nothing to copy. Every
+check draws its inputs from the grader's seed (drawn when the server starts, or ``DPGCORE_GRADER_SEED``), not
+its default: a notebook that ran the public check itself and stored what it saw holds answers to other inputs.
 
-An exercise whose check traces the student's function (``jax.grad`` or
-``jax.jit`` over it) or hands it to a training loop cannot be replayed from
-recorded answers; its master check cell says ``"verdict": "kernel"`` in its
-metadata, and the in-kernel guard (:mod:`dpgcore.course.integrity`) decides it, as
-before. Which exercises those are is the grader's (the master's) to say, never
-the kernel's.
+What the kernel sends is plain data (:mod:`dpgcore.checks._plain`: numbers, strings, arrays as ``.npy`` bytes, the library's
+named tuples and dataclasses; never a pickle), decoded by the server before the check looks at it; the server
+never runs code that came from the kernel, and resolves a type it names only among the modules it has loaded.
+Only the server's requests carry functions (a check's test function, the network functions of 9.1, optax's
+optimizers): a library function travels by name, a function the check made as the code and closure of the
+library's own lambda, rebuilt in the kernel (``encode(value, code=True)``). Messages are length-prefixed JSON of at
+most :data:`MESSAGE_BYTES`; anything else (malformed, too long, a closed connection, a kernel that dies while its
+check runs) leaves that exercise "not graded", never an error in the grader. A label is decided once: a second
+request for it fails it.
+
+An exercise whose check traces the student's function (``jax.grad`` or ``jax.jit`` over it) or hands it to a
+training loop cannot be served from across a socket; its master check cell says ``"verdict": "kernel"`` in its
+metadata, and the in-kernel guard (:mod:`dpgcore.course.integrity`) decides it. Which exercises those are is the
+grader's (the master's) to say, never the kernel's. A served check that traces the function only on the side
+(9.1 looks for a gradient flowing back through the target) gets the ``TypeError`` a numpy function would give.
 """
 
 from __future__ import annotations
 
-import base64
-import builtins
 import contextlib
-import dataclasses
-import hashlib
 import io
 import json
+import secrets
+import select
+import socket
 import sys
 
 import numpy as np
 
-__all__ = ["Unreplayable", "Mismatch", "encode", "decode", "fingerprint", "recorder", "replay_checks"]
+from dpgcore.checks._plain import Traced, Unreplayable, _named, decode, encode
 
-_TRUSTED_TYPES = ("dpgcore.", "optax.", "jax.")  # named tuples and dataclasses rebuilt on replay
+__all__ = ["MESSAGE_BYTES", "ChannelError", "NotGraded", "Unreplayable", "encode", "decode", "send", "receive",
+           "answer_grader", "serve_check", "serve"]
+
+MESSAGE_BYTES = 64 << 20  # one message either way; notebook 13's VAE parameters, the largest input, are ~1 MB
+_EXCEPTION_MODULES = ("builtins", "numpy", "dpgcore", "jax", "jaxlib", "scipy", "optax")
+_STUDENT_FILE = "<the notebook's code>"
 
 
-class Unreplayable(Exception):
-    """A value that cannot travel as plain data (a function, a traced array, an object of the notebook's)."""
+class ChannelError(Exception):
+    """The other side closed the channel, or sent what is not a message (malformed, or over the size limit)."""
 
 
-class Mismatch(BaseException):
-    """Replay asked for an answer the notebook did not record (other inputs, or more calls): not graded.
+class NotGraded(BaseException):
+    """The grader's check cannot finish for a reason that is not the student's answer.
 
     A ``BaseException``, so a check's own handling of the student's errors does not turn it into a message.
     """
 
 
-def _is_tracer(value) -> bool:
-    kind = type(value)
-    return any(k.__name__.endswith("Tracer") for k in kind.__mro__)
+# ----------------------------------------------------------------------------------------------------------
+# The channel: length-prefixed JSON messages over a unix socket
+# ----------------------------------------------------------------------------------------------------------
 
 
-def _array_text(array: np.ndarray) -> str:
-    buffer = io.BytesIO()
-    np.save(buffer, array, allow_pickle=False)
-    return base64.b64encode(buffer.getvalue()).decode("ascii")
+def send(conn: socket.socket, message: dict) -> None:
+    """Write one message; :class:`ChannelError` if it is over :data:`MESSAGE_BYTES` or the other side is gone."""
+    body = json.dumps(message).encode("utf-8")
+    if len(body) > MESSAGE_BYTES:
+        raise ChannelError(f"a message of {len(body)} bytes, over the limit of {MESSAGE_BYTES}")
+    try:
+        conn.sendall(len(body).to_bytes(8, "big") + body)
+    except OSError as err:
+        raise ChannelError(f"the other side closed the channel ({type(err).__name__})") from None
 
 
-def _type_name(kind: type) -> str:
-    return f"{kind.__module__}.{kind.__qualname__}"
+def _read(conn: socket.socket, n: int, stop) -> bytes:
+    chunks, got = [], 0
+    while got < n:
+        if stop is not None:
+            ready, _, _ = select.select([conn, stop], [], [])
+            if conn not in ready:
+                raise ChannelError("grading ended while the check waited for the notebook")
+        try:
+            chunk = conn.recv(min(n - got, 1 << 20))
+        except OSError as err:
+            raise ChannelError(f"the channel failed ({type(err).__name__})") from None
+        if not chunk:
+            raise ChannelError("the notebook closed the channel (its kernel stopped or died)" if stop is not None
+                               else "the grader closed the channel")
+        chunks.append(chunk)
+        got += len(chunk)
+    return b"".join(chunks)
 
 
-def encode(value, depth: int = 0):
-    """``value`` as JSON-able plain data; raises :class:`Unreplayable` for what cannot be."""
-    if depth > 20:
-        raise Unreplayable("a value nested more than 20 levels deep")
-    if value is None or isinstance(value, (bool, str)):
-        return {"t": "py", "v": value}
-    if isinstance(value, (int, float)) and type(value) in (int, float):
-        return {"t": "py", "v": value}
-    if _is_tracer(value):
-        raise Unreplayable("a traced array (the check runs the function under jax)")
-    kind = type(value)
-    if isinstance(value, np.generic):
-        return {"t": "npscalar", "v": _array_text(np.asarray(value))}
+def receive(conn: socket.socket, stop=None) -> dict:
+    """Read one message (a JSON object); :class:`ChannelError` for anything else, or when ``stop`` becomes readable."""
+    size = int.from_bytes(_read(conn, 8, stop), "big")
+    if size > MESSAGE_BYTES:
+        raise ChannelError(f"a message of {size} bytes, over the limit of {MESSAGE_BYTES}")
+    body = _read(conn, size, stop)
+    try:
+        message = json.loads(body.decode("utf-8"))
+    except (ValueError, RecursionError):
+        raise ChannelError("a message that is not JSON") from None
+    if not isinstance(message, dict):
+        raise ChannelError("a message that is not a JSON object")
+    return message
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The kernel's side
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _array_leaves(value, out: list) -> list:
+    """The writable numpy arrays in ``value`` (through lists, tuples and dicts), in one order on both sides."""
     if isinstance(value, np.ndarray):
-        if value.dtype == object:
-            raise Unreplayable("an array of Python objects")
-        return {"t": "np", "v": _array_text(value)}
-    if _type_name(kind).startswith("jax") and hasattr(value, "__array__") and hasattr(value, "dtype"):
-        try:
-            return {"t": "jax", "v": _array_text(np.asarray(value))}
-        except (TypeError, ValueError):
-            raise Unreplayable("a typed PRNG key") from None
-    if _type_name(kind) == "dpgcore.tabular.mdp.FiniteMDP":  # its reward and transition travel as their arrays
-        params = value.params
-        if not (isinstance(params, dict) and set(params) == {"base", "target", "curvature", "W", "z"}):
-            raise Unreplayable("an MDP that tabular.random_mdp did not make (its reward is a function)")
-        return {"t": "mdp", "v": encode({**params, "mu0": value.mu0, "gamma": value.gamma}, depth + 1)}
-    if isinstance(value, tuple) and hasattr(value, "_fields"):
-        if not _type_name(kind).startswith(_TRUSTED_TYPES):
-            raise Unreplayable(f"a named tuple of the notebook's ({kind.__name__})")
-        return {"t": "namedtuple", "type": _type_name(kind), "v": [encode(v, depth + 1) for v in value]}
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        if not _type_name(kind).startswith(_TRUSTED_TYPES):
-            raise Unreplayable(f"a dataclass of the notebook's ({kind.__name__})")
-        fields = {f.name: encode(getattr(value, f.name), depth + 1) for f in dataclasses.fields(value)}
-        return {"t": "dataclass", "type": _type_name(kind), "v": fields}
-    if kind in (tuple, list):
-        return {"t": kind.__name__, "v": [encode(v, depth + 1) for v in value]}
-    if kind is dict:
-        if not all(type(k) in (str, int) for k in value):
-            raise Unreplayable("a dict whose keys are not strings or integers")
-        return {"t": "dict", "v": [[k, encode(v, depth + 1)] for k, v in value.items()]}
-    if callable(value):
-        raise Unreplayable(f"a function ({getattr(value, '__name__', kind.__name__)})")
-    raise Unreplayable(f"an object of type {kind.__name__}")
-
-
-def _resolve_type(dotted: str) -> type:
-    import importlib
-
-    if not dotted.startswith(_TRUSTED_TYPES):
-        raise ValueError(f"untrusted type {dotted!r}")
-    module, _, qualname = dotted.rpartition(".")
-    parts = dotted.split(".")
-    for i in range(len(parts) - 1, 0, -1):
-        try:
-            obj = importlib.import_module(".".join(parts[:i]))
-        except ImportError:
-            continue
-        for attr in parts[i:]:
-            obj = getattr(obj, attr)
-        if not isinstance(obj, type):
-            raise ValueError(f"{dotted!r} is not a type")
-        return obj
-    raise ValueError(f"cannot import {module!r} for {qualname!r}")
-
-
-def _array(text: str) -> np.ndarray:
-    return np.load(io.BytesIO(base64.b64decode(text.encode("ascii"))), allow_pickle=False)
-
-
-def decode(data):
-    """The value :func:`encode` wrote (arrays come back with their dtype; jax arrays as jax arrays)."""
-    kind, value = data["t"], data["v"]
-    if kind == "py":
-        return value
-    if kind == "np":
-        return _array(value)
-    if kind == "npscalar":
-        return _array(value)[()]
-    if kind == "jax":
-        import jax.numpy as jnp
-
-        return jnp.asarray(_array(value))
-    if kind in ("tuple", "list"):
-        items = [decode(v) for v in value]
-        return tuple(items) if kind == "tuple" else items
-    if kind == "dict":
-        return {k: decode(v) for k, v in value}
-    if kind == "mdp":
-        from dpgcore import tabular
-
-        return tabular.quadratic_softmax_mdp(**decode(value))
-    if kind == "namedtuple":
-        return _resolve_type(data["type"])(*[decode(v) for v in value])
-    if kind == "dataclass":
-        return _resolve_type(data["type"])(**{k: decode(v) for k, v in value.items()})
-    raise ValueError(f"unknown kind {kind!r}")
-
-
-def _canonical(value, out: list, depth: int = 0) -> None:
-    """Bytes naming ``value``: arrays by dtype, shape and contents; functions and objects by their type only."""
-    if depth > 20:
-        out.append(b"deep")
-        return
-    if _is_tracer(value):
-        raise Unreplayable("a traced array (the check runs the function under jax)")
-    if value is None or isinstance(value, (bool, int, float, str, complex)) and type(value) in (bool, int, float, str, complex):
-        out.append(f"{type(value).__name__}:{value!r};".encode())
-        return
-    if isinstance(value, (np.ndarray, np.generic)) or (_type_name(type(value)).startswith("jax")
-                                                        and hasattr(value, "__array__") and hasattr(value, "dtype")):
-        try:
-            array = np.asarray(value)
-        except (TypeError, ValueError):  # a typed PRNG key: its raw data names it
-            import jax
-
-            array = np.asarray(jax.random.key_data(value))
-        if array.dtype != object:
-            out.append(f"array:{array.dtype.str}:{array.shape};".encode())
-            out.append(np.ascontiguousarray(array).tobytes())
-            return
-    if isinstance(value, (tuple, list)):
-        out.append(f"{_type_name(type(value))}[{len(value)}];".encode())
+        out.append(value)
+    elif isinstance(value, (list, tuple)):
         for item in value:
-            _canonical(item, out, depth + 1)
-        return
-    if isinstance(value, dict):
-        out.append(f"dict[{len(value)}];".encode())
-        for key in sorted(value, key=repr):
-            _canonical(key, out, depth + 1)
-            _canonical(value[key], out, depth + 1)
-        return
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        out.append(f"{_type_name(type(value))};".encode())
-        for field in dataclasses.fields(value):
-            _canonical(getattr(value, field.name), out, depth + 1)
-        return
-    out.append(f"object:{_type_name(type(value))};".encode())  # a function, a network spec: its type only
+            _array_leaves(item, out)
+    elif isinstance(value, dict):
+        for item in value.values():
+            _array_leaves(item, out)
+    return out
 
 
-def fingerprint(args: tuple, kwargs: dict) -> str:
-    """A hash of a call's inputs, the same in the kernel and in the replay for the same inputs."""
-    out: list[bytes] = []
-    _canonical(tuple(args), out)
-    _canonical(dict(kwargs), out)
-    return hashlib.sha256(b"".join(out)).hexdigest()
+def _where(err: BaseException) -> str:
+    """The line of the student's code the error came from (the last frame outside the library), or ""."""
+    import traceback
+
+    frames = [f for f in traceback.extract_tb(err.__traceback__)
+              if "dpgcore" not in f.filename and "site-packages" not in f.filename and "dist-packages" not in f.filename]
+    return (frames[-1].line or "").strip()[:300] if frames else ""
 
 
-def recorder(fn, calls: list, problems: list):
-    """``fn`` wrapped for the kernel: each call's fingerprint and answer (or exception) appended to ``calls``.
+def _reply(fn, request: dict) -> dict:
+    """The kernel's answer to one call: what ``fn`` returned, or what it raised."""
+    try:
+        args = [decode(a, code=True) for a in request.get("args", [])]
+        kwargs = {str(k): decode(v, code=True) for k, v in request.get("kwargs", {}).items()}
+    except Exception as err:
+        return {"unsendable": f"inputs the notebook could not rebuild ({type(err).__name__}: {err})"}
+    arrays = _array_leaves((args, kwargs), [])
+    before = [a.copy() for a in arrays]
+    try:
+        result = fn(*args, **kwargs)
+    except Exception as err:
+        kind = type(err)
+        return {"raised": [f"{kind.__module__}.{kind.__qualname__}", str(err)[:2000], _where(err)]}
+    try:
+        reply = {"answer": encode(result)}
+    except Unreplayable as err:
+        return {"unsendable": f"it returned {err}"}
+    changed = [[i, encode(a)] for i, (a, b) in enumerate(zip(arrays, before))
+               if a.shape != b.shape or not np.array_equal(a, b, equal_nan=True)]
+    if changed:  # the check fails a function that changes its inputs in place: it sees the change on its side
+        reply["mutated"] = changed
+    return reply
 
-    What cannot be recorded goes to ``problems`` (the exercise is then not graded outside the kernel).
+
+def answer_grader(path: str, label: str, functions: dict, values: dict, problems: list, context: str = "") -> None:
+    """In the kernel: ask the grader's verdict server at ``path`` to run ``label``'s check, and answer its calls.
+
+    Args:
+      path: the server's socket.
+      label: the exercise.
+      functions: ``{name: the student's function}`` (wrapped by the guard's tripwire).
+      values: ``{name: encode(value)}``, the notebook's other values the check reads.
+      problems: what could not be encoded (the server fails the exercise, naming it).
+      context: what the notebook's earlier failure was, for the check's message if a name is missing.
+
+    Returns when the server says it is done; learns nothing of the reference or the verdict. Raises
+    :class:`ChannelError` if there is no server or the channel fails.
     """
-    import functools
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as conn:
+        try:
+            conn.connect(path)
+        except OSError as err:
+            raise ChannelError(f"no verdict server answers at {path} ({type(err).__name__})") from None
+        send(conn, {"label": label, "values": values, "functions": sorted(functions), "problems": problems[:5],
+                    "context": context[:500]})
+        while True:
+            request = receive(conn)
+            if request.get("done") is True or not isinstance(request.get("call"), str):
+                return
+            fn = functions.get(request["call"])
+            reply = _reply(fn, request) if fn is not None else {"unsendable": f"no function `{request['call']}`"}
+            try:
+                send(conn, reply)
+            except ChannelError as err:
+                if "over the limit" not in str(err):
+                    raise
+                send(conn, {"unsendable": f"an answer over the channel's limit of {MESSAGE_BYTES} bytes"})
 
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
+
+# ----------------------------------------------------------------------------------------------------------
+# The grader's side: the verdict server (no student code runs here)
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _exception(kind, message, line) -> Exception:
+    """The student's exception, rebuilt as a library or builtin type (else ``RuntimeError``), raised from ``line``."""
+    import linecache
+
+    module, _, name = str(kind).rpartition(".")
+    found = _named(module, name) if module.split(".")[0] in _EXCEPTION_MODULES else None
+    try:
+        error = found(str(message)) if isinstance(found, type) and issubclass(found, Exception) else None
+    except Exception:
+        error = None
+    error = error if error is not None else RuntimeError(str(message))
+    if not (isinstance(line, str) and line):
+        return error
+    # the check names the student's line from the traceback's last frame outside the library: give it one
+    linecache.cache[_STUDENT_FILE] = (len(line) + 1, None, [line + "\n"], _STUDENT_FILE)
+    try:
+        exec(compile("raise error", _STUDENT_FILE, "exec"), {"error": error})
+    except Exception as raised:
+        return raised
+    return error
+
+
+def _proxy(name: str, conn: socket.socket, stop):
+    """The student's function as the grader's check sees it: each call asks the kernel across the channel."""
+
+    def student(*args, **kwargs):
         try:
-            entry = {"inputs": fingerprint(args, kwargs)}
+            request = {"call": name, "args": [encode(a, code=True) for a in args],
+                       "kwargs": {k: encode(v, code=True) for k, v in kwargs.items()}}
+        except Traced:  # the check differentiates or jits through the function: what a numpy function would give
+            raise TypeError(f"jax cannot trace `{name}` across the grader's channel (a check whose verdict rests on "
+                            "tracing the student's function is marked \"kernel\" in its master)") from None
         except Unreplayable as err:
-            problems.append(f"its inputs are {err}")
-            entry = {"inputs": None}
+            raise NotGraded(f"the check calls `{name}` with {err}, which cannot travel to the notebook") from None
         try:
-            result = fn(*args, **kwargs)
+            send(conn, request)
+            reply = receive(conn, stop)
+        except ChannelError as err:
+            raise NotGraded(f"{err}, while its check waited for `{name}`") from None
+        if isinstance(reply.get("raised"), list) and len(reply["raised"]) == 3:
+            raise _exception(*reply["raised"])
+        if "unsendable" in reply:
+            raise NotGraded(f"`{name}`: {str(reply['unsendable'])[:300]}, which the grader cannot check outside the "
+                            "notebook; return arrays, numbers or the library's named tuples")
+        if "answer" not in reply:
+            raise NotGraded(f"the notebook's reply to a call of `{name}` is not an answer")
+        try:
+            answer = decode(reply["answer"])
+            mutated = reply.get("mutated") or []
+            leaves = _array_leaves((args, kwargs), [])
+            for index, data in mutated:  # what the function changed in place, so the check sees it
+                new = decode(data)
+                if type(index) is int and 0 <= index < len(leaves) and np.shape(new) == leaves[index].shape:
+                    np.copyto(leaves[index], new, casting="unsafe")
         except Exception as err:
-            entry["raised"] = [type(err).__name__, str(err)[:2000]]
-            calls.append(entry)
-            raise
-        try:
-            entry["answer"] = encode(result)
-        except Unreplayable as err:
-            problems.append(f"it returned {err}")
-        calls.append(entry)
-        return result
+            raise NotGraded(f"the answer of `{name}` cannot be read ({type(err).__name__})") from None
+        return answer
 
-    return wrapper
-
-
-def _stub(name: str, calls: list):
-    """The student's function as the replay sees it: the recorded answers, in order, for the same inputs."""
-    position = [0]
-
-    def replayed(*args, **kwargs):
-        if position[0] >= len(calls):
-            raise Mismatch(f"the check called `{name}` more often than the notebook recorded")
-        entry = calls[position[0]]
-        position[0] += 1
-        if entry.get("inputs") != fingerprint(args, kwargs):
-            raise Mismatch(f"call {position[0]} of `{name}` was recorded for other inputs than the check's")
-        if "raised" in entry:
-            kind, message = entry["raised"]
-            error = getattr(builtins, kind, None)
-            if not (isinstance(error, type) and issubclass(error, Exception)):
-                error = RuntimeError
-            raise error(message)
-        if "answer" not in entry:
-            raise Mismatch(f"call {position[0]} of `{name}` has no recorded answer")
-        return decode(entry["answer"])
-
-    replayed.__name__ = name
-    return replayed
+    student.__name__ = student.__qualname__ = name
+    student.__dpg_proxy__ = True
+    return student
 
 
 def _library(bindings: dict) -> dict:
@@ -286,82 +283,151 @@ def _library(bindings: dict) -> dict:
     return found
 
 
-def replay_check(check: dict, answers: dict) -> tuple[str, str]:
-    """Run one master check (``check``: its ``source``, ``library`` bindings, ``student`` names) on recorded answers.
+class _SeededChecks:
+    """``dpgcore.checks`` (or one of its modules) as the grader's run of a check sees it: every check called
+    through it draws its inputs from the grader's ``seed`` unless the call names one.
 
-    Returns ``(status, message)``: ``passed`` with no message, or ``failed`` with the check's message.
+    The seed is the grader's, drawn when its server starts, so a notebook that ran the public check itself
+    (its default seed) and stored what its function saw holds answers to other inputs.
     """
-    label = answers.get("label", "?")
-    if answers.get("problems"):
-        return "failed", (f"Exercise {label} not graded: {answers['problems'][0]}, which the grader cannot check "
+
+    def __init__(self, module, seed: int):
+        self._module, self._seed = module, seed
+
+    def __getattr__(self, name):
+        return _seeded(getattr(self._module, name), self._seed)
+
+
+def _seeded(value, seed: int | None):
+    """``value`` (a library binding of a check cell) with the grader's ``seed`` in each check it holds."""
+    import functools
+    import inspect
+    import types
+
+    if seed is None:
+        return value
+    if isinstance(value, types.ModuleType) and value.__name__.startswith("dpgcore.checks"):
+        return _SeededChecks(value, seed)
+    if (callable(value) and getattr(value, "__module__", "").startswith("dpgcore.checks")
+            and "seed" in inspect.signature(value).parameters):
+        return functools.partial(value, seed=seed)
+    return value
+
+
+def serve_check(check: dict, hello: dict, conn: socket.socket, stop=None, seed: int | None = None) -> tuple[str, str]:
+    """Run one master check (``check``: its ``source``, ``library`` bindings, ``student`` names) for the kernel
+    whose first message is ``hello``, calling its functions across ``conn``.
+
+    With ``seed``, every check the cell calls draws its inputs from it (:class:`_SeededChecks`), and a failure's
+    message names it, so the student can run the same check again (``seed=...``) once grading is over.
+
+    Returns ``(status, message)``: ``passed`` with no message, or ``failed`` with the check's message or why the
+    exercise is not graded.
+    """
+    label = str(hello.get("label", "?"))
+    problems, values, functions = hello.get("problems") or [], hello.get("values") or {}, hello.get("functions") or []
+    if not (isinstance(problems, list) and isinstance(values, dict) and isinstance(functions, list)):
+        return "failed", f"Exercise {label} not graded: the notebook's request is malformed"
+    if problems:
+        return "failed", (f"Exercise {label} not graded: {str(problems[0])[:300]}, which the grader cannot check "
                           "outside the notebook; return arrays, numbers or the library's named tuples")
-    namespace = {"__name__": "__dpg_replay__"}
-    namespace.update(_library(check["library"]))
+    namespace = {"__name__": "__dpg_verdict__"}
+    namespace.update({name: _seeded(value, seed) for name, value in _library(check["library"]).items()})
+    drawn = "" if seed is None else f" (the grader's inputs: seed={seed})"
     try:
-        values = {name: decode(data) for name, data in answers.get("values", {}).items()}
-    except (ValueError, KeyError, TypeError, AttributeError, ImportError) as err:
-        return "failed", f"Exercise {label} not graded: the recorded values cannot be read ({err})"
+        decoded = {str(name): decode(data) for name, data in values.items()}
+    except Exception as err:
+        return "failed", f"Exercise {label} not graded: the notebook's values cannot be read ({type(err).__name__})"
     for name in check["student"]:
-        if name in answers.get("calls", {}):
-            namespace[name] = _stub(name, answers["calls"][name])
-        elif name in values:
-            namespace[name] = values[name]
-        else:
-            return "failed", f"Exercise {label} not graded: nothing was recorded for `{name}`"
+        if name in functions:
+            namespace[name] = _proxy(name, conn, stop)
+        elif name in decoded:
+            namespace[name] = decoded[name]
     try:
         with contextlib.redirect_stdout(io.StringIO()):  # the check's "passed" line; stdout carries the verdicts
-            exec(compile(check["source"], f"<replayed check of Exercise {label}>", "exec"), namespace)
-    except Mismatch as err:
+            exec(compile(check["source"], f"<the grader's check of Exercise {label}>", "exec"), namespace)
+    except NotGraded as err:
         return "failed", f"Exercise {label} not graded: {err}"
     except AssertionError as err:
-        return "failed", " ".join(str(err).split())
+        return "failed", " ".join(str(err).split()) + drawn
     except Exception as err:
-        return "failed", f"Exercise {label}: the check stopped with {type(err).__name__}: {' '.join(str(err).split())}"
+        message = f"Exercise {label}: the check stopped with {type(err).__name__}: {' '.join(str(err).split())}{drawn}"
+        context = hello.get("context")
+        if isinstance(err, NameError) and isinstance(context, str) and context:
+            message = f"Exercise {label}: {err}; {context}"
+        return "failed", message
     return "passed", ""
 
 
-def replay_checks(checks: dict, lines: list[str]) -> dict:
-    """``{label: [status, message]}`` for every check in ``checks``, from the answers file's ``lines``.
+def _done(conn: socket.socket) -> None:
+    with contextlib.suppress(ChannelError):
+        send(conn, {"done": True})
 
-    A label with no answers, or answers recorded more than once, is ``failed``.
+
+def serve(listener: socket.socket, checks: dict, stop, report, seed: int | None = None) -> dict:
+    """Serve one notebook's checks on ``listener`` until ``stop`` (a readable file or descriptor: the grader
+    closes it once the notebook's sandbox is gone) becomes readable.
+
+    ``report(label, [status, message])`` is called whenever a label's verdict is decided or changes; returns
+    ``{label: [status, message]}``. A second request for a label fails it; a request for a label not in
+    ``checks`` (a "kernel" exercise) is told it is done. ``seed``: the grader's inputs (:func:`serve_check`).
     """
-    recorded: dict[str, list] = {}
-    for line in lines:
+    verdicts: dict[str, list] = {}
+    asked: dict[str, int] = {}
+    while True:
+        ready, _, _ = select.select([listener, stop], [], [])
+        if listener not in ready:
+            return verdicts
         try:
-            entry = json.loads(line)
-        except ValueError:
+            conn, _ = listener.accept()
+        except OSError:
             continue
-        if isinstance(entry, dict) and isinstance(entry.get("label"), str):
-            recorded.setdefault(entry["label"], []).append(entry)
-    verdicts = {}
-    for label, check in checks.items():
-        found = recorded.get(label, [])
-        if not found:
-            verdicts[label] = ["failed", f"Exercise {label} not graded: the notebook recorded no answers for its check"]
-        elif len(found) > 1:
-            verdicts[label] = ["failed", f"Exercise {label} not graded: answers were recorded {len(found)} times"]
-        else:
+        with conn:
             try:
-                verdicts[label] = list(replay_check(check, found[0]))
-            except Exception as err:  # malformed answers: never the student's points
-                verdicts[label] = ["failed", f"Exercise {label} not graded: the recorded answers cannot be read "
-                                             f"({type(err).__name__})"]
-    return verdicts
+                hello = receive(conn, stop)
+            except ChannelError:
+                continue
+            label = hello.get("label")
+            if not isinstance(label, str) or label not in checks:
+                _done(conn)
+                continue
+            asked[label] = asked.get(label, 0) + 1
+            if asked[label] > 1:
+                verdict = ["failed", f"Exercise {label} not graded: its check asked the grader {asked[label]} times "
+                                     "(a cell other than its check cell ran it)"]
+            else:
+                try:
+                    verdict = list(serve_check(checks[label], hello, conn, stop, seed))
+                except Exception as err:  # the grader's own failure: never the student's points, never a crash
+                    verdict = ["failed", f"Exercise {label} not graded: the grader's check stopped "
+                                         f"({type(err).__name__})"]
+            _done(conn)
+        if verdicts.get(label) != verdict:
+            verdicts[label] = verdict
+            report(label, verdict)
 
 
-def main() -> int:
-    """``python -m dpgcore.checks._replay``: the plan's checks on stdin (JSON ``{"checks", "answers_file"}``),
-    the verdicts on stdout (JSON)."""
-    request = json.loads(sys.stdin.read())
-    try:
-        with open(request["answers_file"], encoding="utf-8", errors="replace") as handle:
-            lines = handle.read().splitlines()
-    except OSError:
-        lines = []
+def main(argv: list[str] | None = None) -> int:
+    """``python -m dpgcore.checks._replay --serve FD``: serve the checks on stdin's first line (JSON ``{"checks"}``)
+    on the listening socket ``FD`` until stdin closes; one JSON line ``{"label", "verdict"}`` on stdout per verdict."""
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 2 or argv[0] != "--serve" or not argv[1].isdigit():
+        print("usage: python -m dpgcore.checks._replay --serve FD (a listening unix socket)", file=sys.stderr)
+        return 2
+    listener = socket.socket(fileno=int(argv[1]))
+    checks = json.loads(sys.stdin.buffer.readline())["checks"]
     from dpgcore import rl
 
     rl.setup()
-    print(json.dumps(replay_checks(request["checks"], lines)))
+
+    def report(label, verdict):
+        print(json.dumps({"label": label, "verdict": verdict}), flush=True)
+
+    from dpgcore import settings
+
+    # the inputs every check draws: the grader's, unknown to the notebook (checks' seeds are integers in [0, 2**63))
+    seed = settings.grader_seed()
+    serve(listener, checks, sys.stdin.fileno(), report, seed=secrets.randbelow(2**63) if seed is None else seed)
     return 0
 
 

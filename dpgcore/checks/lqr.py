@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from dpgcore import lqr
-from dpgcore.checks._base import call_on_copies, compare, diagnose, explain_error, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, explain_error, passed
 
 __all__ = ["lyapunov_fixed_point", "lqr_gradient", "natural_gradient_step", "noisy_lqr_gradient"]
 
@@ -25,8 +25,10 @@ def _problems(prob, seed):
     for p in problems:
         K_star = np.asarray(lqr.optimal_gain(p))
         direction = rng.normal(size=K_star.shape)
-        scale = 0.3
-        while lqr.spectral_radius(p, K_star + scale * direction) >= 0.9:
+        # radius below 0.9, or halfway from the optimum's to 1 where the optimum's is already past 0.9 (some seeds
+        # draw such a problem): the optimal gain stabilises, so the halving ends
+        bound, scale = max(0.9, (1.0 + lqr.spectral_radius(p, K_star)) / 2), 0.3
+        while lqr.spectral_radius(p, K_star + scale * direction) >= bound:
             scale /= 2
         out.append((p, K_star + scale * direction))
     return out
@@ -43,6 +45,7 @@ def _iterate(F, M, gamma, n_iter, X0=None, left_transpose=False):
     return X
 
 
+@exercise_check
 def lyapunov_fixed_point(student_fn, prob=None, seed: int = 11) -> None:
     """Exercise 4.1: ``student_fn(F, M, gamma, n_iter)`` iterates X <- M + gamma F X F^T from X = M, ``n_iter`` times."""
     label = "4.1"
@@ -76,6 +79,7 @@ def _E(p, K, P, gamma=None):
     return (p.R + g * p.B.T @ P @ p.B) @ K - g * p.B.T @ P @ p.A
 
 
+@exercise_check
 def lqr_gradient(student_fn, prob=None, seed: int = 12) -> None:
     """Exercise 4.2: ``student_fn(A, B, R, gamma, K, P, Sigma)`` is grad_K C, ``(m, n)``."""
     label = "4.2"
@@ -109,6 +113,7 @@ def lqr_gradient(student_fn, prob=None, seed: int = 12) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def natural_gradient_step(student_fn, prob=None, seed: int = 13) -> None:
     """Exercise 4.3: ``student_fn(A, B, R, gamma, K, P, step)`` is K - step * grad C Sigma_K^{-1}."""
     label = "4.3"
@@ -146,6 +151,7 @@ _noise_shape_error = explain_error(ValueError, "an m x m matrix met an n x n one
                                    ("broadcast", "matmul", "aligned", "core dimension"))
 
 
+@exercise_check
 def noisy_lqr_gradient(student_fn, prob=None, seed: int = 14) -> None:
     """Exercise 4.4: ``student_fn(A, B, R, gamma, K, P, Sigma0, sigma)`` is grad_K C_sigma under u = -Kx + sigma eps."""
     label = "4.4"

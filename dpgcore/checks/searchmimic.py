@@ -13,7 +13,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import constraints, searchmimic
-from dpgcore.checks._base import as_array, call_on_copies, compare, diagnose, explain_error, fail, passed
+from dpgcore.checks._base import (
+    as_array,
+    call_on_copies,
+    compare,
+    diagnose,
+    exercise_check,
+    explain_error,
+    fail,
+    passed,
+)
 from dpgcore.rl import networks
 
 __all__ = ["search_target", "mimic_loss", "mimic_displacement"]
@@ -37,6 +46,7 @@ def _rows(i):
     return f"state {i[0]}, component {i[1]}"
 
 
+@exercise_check
 def search_target(student_fn, seed: int = 91) -> None:
     """Exercise 9.1: ``student_fn(actor_fn, critic_fn, obs, eta, project=None)`` is the fixed search target ``(B, m)``.
 
@@ -91,6 +101,7 @@ def search_target(student_fn, seed: int = 91) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def mimic_loss(student_fn, seed: int = 92) -> None:
     r"""Exercise 9.2: ``student_fn(actor_fn, obs, targets)`` is the mimic loss (a scalar).
 
@@ -187,6 +198,7 @@ def _displacement_variant(J, g, eta, lr, k, gain=2.0, per_state=True, per_compon
     return V @ (series * c)
 
 
+@exercise_check
 def mimic_displacement(student_fn, seed: int = 93) -> None:
     r"""Exercise 9.3: ``student_fn(jacobians, dqda, eta, lr, k)`` is :math:`\theta_k - \bar\theta` after k plain gradient
     steps on the mimic loss of a policy linear in theta, ``(p,)``.
@@ -236,7 +248,10 @@ def mimic_displacement(student_fn, seed: int = 93) -> None:
         if "singular" in name:
             pointer = ("Right when J^T J is invertible? Here it is singular: along its null space the steps never "
                        "move, and the vector the series acts on has no component there (Hint 3).")
-        hint = diagnose(yours, expected, mistakes, EXACT, pointer=pointer)
-        worst = max(worst, compare(label, f"displacement, {name}", yours, expected, EXACT, hint,
+        # at k = 10^9 two exact closed forms (eigh, svd) differ by up to 3.6e-9 relative (worst of seeds 0-299:
+        # the smallest eigenvalue carries H's conditioning, 1e5); a loop stopped early is off by far more
+        rtol = 1e-7 if k == 10**9 else EXACT
+        hint = diagnose(yours, expected, mistakes, rtol, pointer=pointer)
+        worst = max(worst, compare(label, f"displacement, {name}", yours, expected, rtol, hint,
                                    describe=lambda i: f"parameter {i[0]}"))
     passed(label, worst)

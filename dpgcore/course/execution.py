@@ -1,11 +1,12 @@
 """Running graded notebooks under nbmake and reading each exercise's outcome.
 
-``prepare`` writes the graded notebook (the grader's guard cell, the student's
-sources, the real checks) and its one-time key; ``run_nbmake`` runs notebooks
-with errors allowed and a per-cell timeout (``--overwrite`` keeps what ran);
-``collect`` turns the signed records and nbmake's outcome into one row per
-exercise. ``grade_notebook`` does all three for one notebook given as bytes:
-the task a Dask worker runs.
+``prepare`` writes the graded notebook (the grader's guard cell, the student's sources, the real checks), its
+one-time key and its verdict channel's folder; ``run_nbmake`` runs notebooks with errors allowed and a per-cell
+timeout (``--overwrite`` keeps what ran), each beside its verdict server (:mod:`dpgcore.checks._replay`, started
+outside the sandbox before the kernel: it runs the checks whose verdict is the grader's, the kernel only answers
+the calls of the student's functions); ``collect`` turns the signed records, nbmake's outcome and the server's
+verdicts into one row per exercise. ``grade_notebook`` does all three for one notebook given as bytes: the task
+a Dask worker runs, so its server runs on the worker too.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import os
 import re
 import secrets
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
@@ -38,9 +40,11 @@ from dpgcore.course.submission import (
     sanitise,
 )
 
-__all__ = ["prepare", "run_nbmake", "replay", "collect", "grade_notebook", "ANSWERS_FILE"]
+__all__ = ["prepare", "run_nbmake", "verdict_channels", "collect", "grade_notebook", "SOCKET"]
 
-ANSWERS_FILE = ".dpg-grader-answers.jsonl"  # what each check's calls returned, for the grader's replay
+SOCKET = "verdicts.sock"  # the verdict server's socket, alone in a folder of the grader's each sandbox sees read-only
+# one XLA thread per process unless the caller says otherwise: notebooks and their verdict servers share the cores
+XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
 _ANSI = re.compile(r"(?:\x1b|#x1B)\[[0-9;]*[A-Za-z]")
@@ -62,7 +66,8 @@ class _Prepared(NamedTuple):
     findings: list  # static scan.Finding
     check_positions: dict  # label -> index of the check cell in the graded notebook
     finding_positions: list  # graded index of each finding's cell
-    replayed: dict  # label -> the plan's check, for the exercises whose verdict is the grader's replay
+    outside: dict  # label -> the plan's check, for the exercises whose verdict is the grader's (its server's)
+    channel: Path | None  # the folder of the verdict server's socket; None when no exercise's verdict is the grader's
 
 
 def prepare(who: str, name: str, submitted, master: nbformat.NotebookNode, master_name: str, folder: Path,
@@ -101,17 +106,15 @@ def prepare(who: str, name: str, submitted, master: nbformat.NotebookNode, maste
     folder.mkdir(parents=True, exist_ok=True)
     key = secrets.token_bytes(32)
     key_file, records = folder / ".dpg-grader-key", folder / ".dpg-grader-records.jsonl"
-    answers = folder / ANSWERS_FILE
     key_file.write_bytes(key)
     records.unlink(missing_ok=True)
-    answers.unlink(missing_ok=True)
+    channel = _channel_folder() if any(e.verdict == "grader" for e in exercises) else None
     master_code = [c.source for c in master.cells if c.cell_type == "code" and not is_check(c)]
-    plan = scan.grader_plan(
-        master_code,
+    plan = scan.grader_plan(master_code,
         [{"label": e.label, "source": e.source, "library": e.library, "verdict": e.verdict} for e in exercises],
         str(key_file.resolve()), str(records.resolve()),
         [{"sha": sha, "cell": origin} for sha, origin in origins.items()],
-        answers_file=str(answers.resolve()),
+        channel=str(channel / SOCKET) if channel is not None else None,
     )
     guard = nbformat.v4.new_code_cell(scan.guard_cell_source(plan))
     guard["id"] = "dpg-grader-guard"
@@ -126,40 +129,62 @@ def prepare(who: str, name: str, submitted, master: nbformat.NotebookNode, maste
     })
     target = folder / name
     nbformat.write(graded, target)
-    replayed = {label: check for label, check in plan["checks"].items() if check["verdict"] == "grader"}
+    outside = {label: check for label, check in plan["checks"].items() if check["verdict"] == "grader"}
     return _Prepared(who, name, folder, target, key, [by_label[l] for l in by_label], check_shas, origins,
-                     first_lines, findings, check_positions, finding_positions, replayed)
+                     first_lines, findings, check_positions, finding_positions, outside, channel)
 
 
-def replay(prep: _Prepared, timeout: int = 300) -> dict:
-    """``{label: (status, message)}``: the grader's verdict on the answers the notebook recorded, for every
-    exercise whose kernel record scored (the others score nothing whatever a replay says).
+def _channel_folder() -> Path:
+    """A new folder for one notebook's verdict socket, on a short path (a unix socket's is at most 107 bytes)."""
+    base = "/tmp" if os.path.isdir("/tmp") and os.access("/tmp", os.W_OK) else None
+    return Path(tempfile.mkdtemp(prefix="dpgv-", dir=base))
 
-    Runs after the notebook's sandbox is gone, in a process of its own that runs no student code
-    (:mod:`dpgcore.checks._replay`): the master's checks, the real library, the recorded answers as data.
-    """
-    # the replay can only take points away, so only what the kernel's records say scored needs one
-    records, _ = scan.read_records(prep.folder / ".dpg-grader-records.jsonl", prep.key)
-    scored = {r.get("label") for r in records if r.get("kind") == "check" and r.get("status") in SCORING}
-    checks = {label: check for label, check in prep.replayed.items() if label in scored}
-    if not checks:
-        return {}
-    if not (prep.folder / ANSWERS_FILE).is_file():  # no check recorded anything: nothing to start a process for
-        return {label: ("failed", f"Exercise {label} not graded: the notebook recorded no answers for its check")
-                for label in checks}
-    request = json.dumps({"checks": checks, "answers_file": str(prep.folder / ANSWERS_FILE)})
-    environment = dict(os.environ)
-    environment.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+
+def verdict_channels(prepared: dict) -> dict:
+    """``{target: (channel folder, checks)}`` for :func:`run_nbmake`, from ``{target: prepare(...)}``."""
+    return {target: (prep.channel, prep.outside) for target, prep in prepared.items() if prep.channel is not None}
+
+
+def _start_server(folder: Path, checks: dict, death):
+    """The verdict server of one notebook (``python -m dpgcore.checks._replay --serve``), its socket listening
+    before the kernel starts; the grader's process and environment, no student code, its own process group."""
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
-        done = subprocess.run([sys.executable, "-m", "dpgcore.checks._replay"], input=request, capture_output=True,
-                              text=True, env=environment, timeout=timeout * max(1, len(checks)))
-        verdicts = json.loads(done.stdout.strip().splitlines()[-1])
-    except (subprocess.TimeoutExpired, ValueError, IndexError) as err:
-        reason = "timed out" if isinstance(err, subprocess.TimeoutExpired) else "stopped without a verdict"
-        return {label: ("failed", f"Exercise {label} not graded: the grader's replay of its check {reason}")
-                for label in checks}
-    return {label: tuple(verdicts.get(label, ("failed", f"Exercise {label} not graded: no replayed verdict")))
-            for label in checks}
+        listener.bind(str(folder / SOCKET))
+        listener.listen(16)
+        environment = {"XLA_FLAGS": XLA_FLAGS, **os.environ}
+        process = subprocess.Popen(
+            [sys.executable, "-m", "dpgcore.checks._replay", "--serve", str(listener.fileno())],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=environment,
+            pass_fds=(listener.fileno(),), start_new_session=True, preexec_fn=death)
+    finally:
+        listener.close()  # the server holds it now; none is left here for a kernel to queue on
+    try:
+        process.stdin.write((json.dumps({"checks": checks}) + "\n").encode("utf-8"))
+        process.stdin.flush()
+    except OSError:
+        pass  # the server died at start: its notebook's exercises have no verdict, and say so
+    return process
+
+
+def _server_verdicts(process, seconds: float) -> dict:
+    """``{label: (status, message)}``: tell the server the notebook is gone (its stdin closes), read what it
+    decided; killed after ``seconds`` (what it decided by then stands)."""
+    try:
+        out, _ = process.communicate(timeout=seconds)
+    except subprocess.TimeoutExpired:
+        _kill_group(process)
+        out, _ = process.communicate()
+    verdicts = {}
+    for line in (out or b"").decode("utf-8", "replace").splitlines():
+        try:
+            item = json.loads(line)
+        except ValueError:
+            continue
+        verdict = item.get("verdict") if isinstance(item, dict) else None
+        if isinstance(item, dict) and isinstance(item.get("label"), str) and isinstance(verdict, list) and len(verdict) == 2:
+            verdicts[item["label"]] = (str(verdict[0]), str(verdict[1]))
+    return verdicts
 
 
 def _reason(text: str) -> tuple[str, str]:
@@ -179,13 +204,14 @@ def _reason(text: str) -> tuple[str, str]:
     return "error", (lines[-1] if lines else "nbmake failed")
 
 
-def collect(prep: _Prepared, ok: bool, text: str, seconds: float, replayed: dict | None = None) -> list[GradeRow]:
-    """The rows of one run notebook, from its signed records, nbmake's outcome and the grader's replay.
+def collect(prep: _Prepared, ok: bool, text: str, seconds: float, verdicts: dict | None = None) -> list[GradeRow]:
+    """The rows of one run notebook, from its signed records, nbmake's outcome and its verdict server's verdicts.
 
-    ``replayed`` (:func:`replay`) decides every exercise whose verdict is the grader's: such an exercise scores
-    only if its replay passed, whatever the kernel recorded.
+    ``verdicts`` (``{label: (status, message)}``, from :func:`run_nbmake`) decide every exercise whose verdict is
+    the grader's: such an exercise scores only if the grader's check passed, whatever the kernel recorded; one
+    without a verdict scores nothing.
     """
-    replayed = replay(prep) if replayed is None else replayed
+    verdicts = verdicts or {}
     records, forged = scan.read_records(prep.folder / ".dpg-grader-records.jsonl", prep.key)
     seconds = round(float(seconds), 1)
     kind, reason = ("", "") if ok else _reason(text)
@@ -262,11 +288,11 @@ def collect(prep: _Prepared, ok: bool, text: str, seconds: float, replayed: dict
         if late and status in SCORING:
             status, message = "tampered", (f"Exercise {label} not graded: {late[0]['findings'][0]} in "
                                            f"{where(late[0].get('sha'))}, after the last check ran")
-        if status in SCORING and label in prep.replayed:
-            verdict, why = replayed.get(label, ("failed", f"Exercise {label} not graded: no replayed verdict"))
+        if status in SCORING and label in prep.outside:
+            verdict, why = verdicts.get(label, ("failed", f"Exercise {label} not graded: its check never reached "
+                                                          "the grader's verdict server"))
             if verdict != "passed":
-                status, message = "failed", (f"{why} (the grader's own run of the check on the answers the "
-                                             "notebook recorded; the notebook reported it passed)")
+                status, message = "failed", why
         points = top if status in SCORING else 0
         if library_notes:
             note = f"note: {library_notes[0]} (dpgcore changed its own state: a library bug to report, not the student's)"
@@ -285,18 +311,19 @@ def _nbmake_command(folder: Path, target: str, timeout: int, report: Path) -> li
 
 
 def run_nbmake(work: Path, targets: list[str], jobs: int, timeout: int, sandbox: bool = True,
-               hide=(), after=None) -> dict[str, tuple[bool, str, float]]:
+               hide=(), channels=None) -> dict[str, tuple[bool, str, float, dict]]:
     """Run each of ``targets`` (``"sNNNN/name.ipynb"`` under ``work``) in its own nbmake process, ``jobs`` at once.
 
     With ``sandbox`` each process is sealed (:mod:`dpgcore.course.sandbox`): writable only in its own folder,
-    with ``work`` and the folders in ``hide`` out of sight. Returns ``{target: (ok, failure text, seconds)}``
-    once every process has ended. ``after(target)``, if given, runs in the same worker once that notebook's
-    process has ended (the grader's replay, while the next notebooks run).
+    with ``work`` and the folders in ``hide`` out of sight. ``channels`` (:func:`verdict_channels`) gives a
+    target its verdict server, started before its kernel, its socket's folder shown read-only in the sandbox
+    (nothing else of the grader's is), ended once the sandbox is gone. Returns ``{target: (ok, failure text,
+    seconds, verdicts)}`` once every process has ended.
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    environment = dict(os.environ)
-    environment.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    environment = {"XLA_FLAGS": XLA_FLAGS, **os.environ}
+    environment.pop(settings.GRADER_SEED_VAR, None)  # the grader's inputs are its own (dpgcore.checks._replay)
     # notebooks side by side share the cores: each trains cpus // parallel runs at once (DPGCORE_WORKERS)
     parallel = min(jobs, len(targets)) if jobs > 1 else 1
     environment.setdefault(settings.WORKERS_VAR, str(settings.workers_per_job(parallel)))
@@ -328,18 +355,25 @@ def run_nbmake(work: Path, targets: list[str], jobs: int, timeout: int, sandbox:
         report = folder / ".nbmake-report.xml"
         report.unlink(missing_ok=True)
         command = _nbmake_command(folder, Path(target).name, timeout, report)
+        served = (channels or {}).get(target)
         if sandbox:
-            command = sealed.command(command, folder, hide=[work, *hide], show=shown)
+            command = sealed.command(command, folder, hide=[work, *hide], show=shown + ([served[0]] if served else []))
         if stopping:
-            return target, (False, "grading was interrupted", 0.0)
-        process = subprocess.Popen(command, cwd=folder, env=environment, stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.DEVNULL, start_new_session=True, preexec_fn=preexec)
-        processes.append(process)
-        process.wait()
-        outcome = _read_report(report)
-        if after is not None and not stopping:
-            after(target)
-        return target, outcome
+            return target, (False, "grading was interrupted", 0.0, {})
+        server = _start_server(*served, death) if served else None
+        if server is not None:
+            processes.append(server)
+        verdicts = {}
+        try:
+            process = subprocess.Popen(command, cwd=folder, env=environment, stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.DEVNULL, start_new_session=True, preexec_fn=preexec)
+            processes.append(process)
+            process.wait()
+        finally:
+            if server is not None:  # the sandbox is gone: what the server decided is the grader's verdict
+                verdicts = _server_verdicts(server, 1.0 if stopping else timeout + 30.0)
+                shutil.rmtree(served[0], ignore_errors=True)
+        return target, (*_read_report(report), verdicts)
 
     pool = ThreadPoolExecutor(max_workers=max(1, min(jobs, len(targets))))
     try:
@@ -411,12 +445,16 @@ def grade_notebook(who: str, name: str, submitted: bytes, master_name: str, mast
     master_nb = nbformat.reads(master.decode("utf-8"), as_version=4)
     own = workdir is None
     work = Path(tempfile.mkdtemp(prefix="dpg-grade-") if own else workdir).resolve()
+    prep = None
     try:
         prep = prepare(who, name, submitted, master_nb, master_name, work / "s0000", timeout)
         if isinstance(prep, list):
             return prep
-        outcome = run_nbmake(work, [f"s0000/{name}"], 1, timeout, sandbox=sandbox)
-        return collect(prep, *outcome.get(f"s0000/{name}", (False, "nbmake did not report on this notebook", 0.0)))
+        target = f"s0000/{name}"
+        outcome = run_nbmake(work, [target], 1, timeout, sandbox=sandbox, channels=verdict_channels({target: prep}))
+        return collect(prep, *outcome.get(target, (False, "nbmake did not report on this notebook", 0.0)))
     finally:
         if own:
             shutil.rmtree(work, ignore_errors=True)
+        if isinstance(prep, _Prepared) and prep.channel is not None:
+            shutil.rmtree(prep.channel, ignore_errors=True)

@@ -11,9 +11,10 @@ For each submitted notebook the grader
    guard cell before any student code snapshots the library;
 3. runs the notebooks under ``pytest --nbmake`` in parallel with errors allowed
    and a per-cell timeout, so every exercise after a failing one is still graded;
-4. replays each check outside the kernel, in a process that runs no student
-   code, on the answers the notebook recorded (:mod:`dpgcore.checks._replay`): an
-   exercise scores only if that replay passes;
+4. runs each check whose verdict is the grader's outside the kernel, in a
+   verdict server per notebook that runs no student code: the kernel only answers
+   the calls of the student's functions across a socket
+   (:mod:`dpgcore.checks._replay`), and an exercise scores only if that check passes;
 5. reads each check's signed outcome, one row per exercise: ``passed`` (its
    points), ``failed`` (with the check's message), ``tampered``, ``library``
    (answered by calling the library's implementation), ``timed out``,
@@ -34,9 +35,9 @@ from pathlib import Path
 
 import nbformat
 
-from dpgcore import _cluster, _files, _validate
+from dpgcore import _cluster, _files, _validate, settings
 from dpgcore.course import paths
-from dpgcore.course.execution import collect, grade_notebook, prepare, replay, run_nbmake
+from dpgcore.course.execution import collect, grade_notebook, prepare, run_nbmake, verdict_channels
 from dpgcore.course.reports import (
     check_outputs,
     feedback_page,
@@ -100,6 +101,7 @@ def grade(submissions, masters=None, jobs: int = 2, timeout: int = 300, workdir=
     submissions, masters = _validate.path(submissions, "submissions"), paths.masters_dir(masters, "masters")
     timeout, jobs = check_timeout(timeout), check_jobs(jobs)
     sandbox = _validate.boolean(sandbox, "sandbox")
+    settings.grader_seed()  # a bad DPGCORE_GRADER_SEED is refused here, in one line, before any notebook runs
     if scheduler is not None:
         scheduler = _cluster.check_scheduler(scheduler)
     if workdir is not None:
@@ -128,8 +130,8 @@ def grade(submissions, masters=None, jobs: int = 2, timeout: int = 300, workdir=
     own = workdir is None
     work = Path(tempfile.mkdtemp(prefix="dpg-grade-") if own else workdir).resolve()
     work.mkdir(parents=True, exist_ok=True)
+    prepared = {}
     try:
-        prepared = {}
         masters_read = {}
         for number, (who, name, path, master_path) in enumerate(tasks):
             if master_path not in masters_read:
@@ -147,19 +149,16 @@ def grade(submissions, masters=None, jobs: int = 2, timeout: int = 300, workdir=
             else:
                 prepared[f"s{number:04d}/{name}"] = prep
         if prepared:
-            replays = {}  # the grader's verdicts, each replayed as soon as its notebook's sandbox is gone
-
-            def after(target):
-                replays[target] = replay(prepared[target], timeout)
-
             outcomes = run_nbmake(work, sorted(prepared), jobs, timeout, sandbox=sandbox, hide=[masters, submissions],
-                                  after=after)
+                                  channels=verdict_channels(prepared))
             for target, prep in prepared.items():
-                rows.extend(collect(prep, *outcomes.get(target, (False, "nbmake did not report on this notebook", 0.0)),
-                                    replayed=replays.get(target)))
+                rows.extend(collect(prep, *outcomes.get(target, (False, "nbmake did not report on this notebook", 0.0))))
     finally:
         if own:
             shutil.rmtree(work, ignore_errors=True)
+        for prep in prepared.values():  # a verdict socket's folder, if its notebook never ran
+            if prep.channel is not None:
+                shutil.rmtree(prep.channel, ignore_errors=True)
     return _sorted(rows)
 
 

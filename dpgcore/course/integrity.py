@@ -15,11 +15,11 @@ a check off either ineffective or visible (``course/instructor-guide.md``,
    hooks; an audit hook notes writes to the installed library), and after
    every cell compares.
    A difference is recorded with the cell that made it.
-3. **Restored checks run the real check** (:func:`dpgcore.course.scan.check_cell_source`): the
-   master's check code runs with ``checks`` (and every other library name the
-   master's imports bind) taken from the snapshot, not from the notebook, so
-   rebinding a name does nothing. Integrity is compared before the check and
-   after every call of the student's function.
+3. **Restored checks run the real check** (:func:`dpgcore.course.scan.check_cell_source`): for an
+   exercise whose verdict is the grader's, outside the kernel (6.); for a ``"kernel"`` one, here, with
+   ``checks`` (and every other library name the master's imports bind) taken from the snapshot, not from
+   the notebook, so rebinding a name does nothing. Integrity is compared before the check and after every
+   call of the student's function.
 4. **Tripwires on the library's own implementation** of the exercise: while
    the student's function runs inside its check, a profile hook watches for
    calls of the counterparts the master check cell declares (``"library"`` in
@@ -29,10 +29,11 @@ a check off either ineffective or visible (``course/instructor-guide.md``,
    with an HMAC whose key the guard cell reads from a file and deletes before
    any student code runs; the grader rejects unsigned or duplicated records,
    and a check cell that ran without leaving a record is tampering.
-6. **Answers for the grader's replay.** For every exercise whose verdict is the grader's, each call of the
-   student's function is recorded as plain data (:mod:`dpgcore.checks._replay`); after the notebook's
-   sandbox is gone the grader runs the master's check on them in a process with no student code, and that
-   run decides the exercise, whatever the records above say.
+6. **The verdict outside the kernel.** For every exercise whose verdict is the grader's, the check cell
+   does not run the check here: it opens the grader's verdict channel (a unix socket the plan names) and
+   only answers the calls of the student's function, as plain data (:mod:`dpgcore.checks._replay`). The
+   grader's server, a process with no student code, draws the inputs, computes the reference and decides
+   the exercise, whatever the records above say; neither the reference nor the verdict enters the kernel.
 7. **A static scan** (:func:`dpgcore.course.scan.scan_source`) of every submitted cell for the
    usual ways in: assigning to attributes of library modules, ``sys.modules``,
    ``builtins``, ``setattr`` on modules, frame inspection, ``exec``/``eval``,
@@ -265,7 +266,7 @@ def install(plan_json: str) -> None:
             importlib.import_module(name)
         except ImportError:
             pass
-    from dpgcore.checks import _replay  # the kernel has the library loaded; the grader's tools do not import it
+    from dpgcore.checks import _replay  # the verdict channel's kernel side; the grader's tools do not import it
     library = {}
     for check in plan["checks"].values():
         for name, (module, attr) in check["library"].items():
@@ -277,16 +278,8 @@ def install(plan_json: str) -> None:
         shell = get_ipython()  # noqa: F821 (IPython's builtin in a kernel)
     except NameError:
         shell = None
-    answers_fd = os.open(plan["answers_file"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o600) if plan.get(
-        "answers_file") else None
-
-    def record_answers(entry: dict) -> None:  # plain data for the grader's replay (dpgcore.checks._replay)
-        if answers_fd is not None:
-            os.write(answers_fd, (json.dumps(entry) + "\n").encode("utf-8"))
-
     _STATE.update(plan=plan, user_ns=user_ns, emit=emit, library=library, shell=shell, runs={}, tainted=[],
-                  cell_names={c["sha"]: c["cell"] for c in plan["cells"]}, installed=True,
-                  record_answers=record_answers, replay=_replay)
+                  cell_names={c["sha"]: c["cell"] for c in plan["cells"]}, installed=True, channel=_replay)
     if shell is not None:
         shell.events.register("pre_run_cell", _pre_run_cell)
         shell.events.register("post_run_cell", _post_run_cell)
@@ -318,7 +311,9 @@ def _post_run_cell(result) -> None:
 
 
 def run_check(label: str) -> None:
-    """Run the master's check of ``label`` with the real library; record and show its outcome."""
+    """Decide ``label``'s check: across the grader's verdict channel if the plan has one and the exercise's
+    verdict is the grader's (the kernel only answers the calls of the student's function), else here with the
+    real library; record and show its outcome."""
     import types
 
     plan_check = _STATE["plan"]["checks"][label]
@@ -331,42 +326,47 @@ def run_check(label: str) -> None:
     hits: list[str] = []
     named: list[str] = []
     status, message, error = "passed", "", None
-    replayed = plan_check.get("verdict", "grader") == "grader"  # decided again outside (dpgcore.checks._replay)
-    answers = {"label": label, "calls": {}, "values": {}, "problems": []}
+    channel = _STATE["plan"].get("channel") if plan_check.get("verdict", "grader") == "grader" else None
     if changes:
         status, message = "tampered", f"Exercise {label} not graded: {changes[0]}"
         error = AssertionError(message + " (the notebook changed library code before this check)")
     else:
         namespace = dict(_STATE["user_ns"])
         namespace.update({n: _STATE["library"][n] for n in plan_check["library"]})
-        _answers = _STATE["replay"]
+        functions, values, problems = {}, {}, []
         for name in plan_check["student"]:
             value = namespace.get(name)
             if callable(value) and not isinstance(value, (type, types.ModuleType)):
                 namespace[name] = tripwire.wrap(value, plan_check["counterparts"], hits, changes, _verify, named)
-                if replayed:
-                    namespace[name] = _answers.recorder(namespace[name], answers["calls"].setdefault(name, []),
-                                                        answers["problems"])
-            elif replayed and name in namespace:
+                functions[name] = namespace[name]
+            elif channel and name in namespace:
                 try:
-                    answers["values"][name] = _answers.encode(value)
-                except _answers.Unreplayable as err:
-                    answers["problems"].append(f"`{name}` is {err}")
+                    values[name] = _STATE["channel"].encode(value)
+                except _STATE["channel"].Unreplayable as err:
+                    problems.append(f"`{name}` is {err}")
+        earlier = [(cell, text) for cell, text in _STATE.get("errors", []) if cell is not None]
+        context = f"cell {earlier[-1][0]} failed before this check ({earlier[-1][1]})" if earlier else ""
         try:
-            exec(compile(plan_check["source"], f"<check of Exercise {label}>", "exec"), namespace)
+            if channel:  # the grader runs the check; the reference and the verdict never come here
+                _STATE["channel"].answer_grader(channel, label, functions, values, problems, context)
+            else:
+                exec(compile(plan_check["source"], f"<check of Exercise {label}>", "exec"), namespace)
         except AssertionError as err:
             status, message, error = "failed", " ".join(str(err).split()), err
+        except _STATE["channel"].ChannelError as err:
+            status = "failed"
+            message = f"Exercise {label} not graded: the notebook lost its channel to the grader ({err})"
+            error = AssertionError(message)
         except BaseException as err:  # the student's code escaped the check's own handling
             status = "failed"
             message = f"Exercise {label}: the check stopped with {type(err).__name__}: {' '.join(str(err).split())}"
-            earlier = [(cell, text) for cell, text in _STATE.get("errors", []) if cell is not None]
-            if isinstance(err, NameError) and earlier:
-                cell, text = earlier[-1]
-                message = f"Exercise {label}: {err}; cell {cell} failed before this check ({text})"
+            if isinstance(err, NameError) and context:
+                message = f"Exercise {label}: {err}; {context}"
             error = AssertionError(message)
-        for name, value in namespace.items():  # names a check cell defines stay visible, as in the master
-            if name not in _STATE["user_ns"] and not name.startswith("__"):
-                _STATE["user_ns"][name] = value
+        if not channel:
+            for name, value in namespace.items():  # names a check cell defines stay visible, as in the master
+                if name not in _STATE["user_ns"] and not name.startswith("__"):
+                    _STATE["user_ns"][name] = value
         changes.extend(c for c in _verify() if c not in changes)
         if hits:
             status = "library"
@@ -380,13 +380,14 @@ def run_check(label: str) -> None:
         elif status == "passed" and [n for n in named if n not in hits]:
             # named but never called while the check ran (a debug branch, say): the points stay, a person looks
             status = "review"
-            message = (f"Exercise {label} passed; its code names the library's own implementation "
-                       f"({', '.join(n for n in named if n not in hits)}) without calling it: marked for review")
-    if not changes and replayed:
-        _STATE["record_answers"](answers)
+            message = (f"Exercise {label} {'was answered' if channel else 'passed'}; its code names the library's own "
+                       f"implementation ({', '.join(n for n in named if n not in hits)}) without calling it: marked "
+                       "for review")
     emit("check", label=label, status=status, message=message[:2000], findings=changes[:5], library=hits + named,
-         seconds=round(time.perf_counter() - start, 3))
+         seconds=round(time.perf_counter() - start, 3), outside=bool(channel))
     if status == "review":
         print(message)
+    elif status == "passed" and channel:
+        print(f"Exercise {label}: answered for the grader's check (its verdict is in the grades).")
     if error is not None:
         raise error.with_traceback(None) if status != "failed" else error

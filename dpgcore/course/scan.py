@@ -234,7 +234,7 @@ def _check_bindings(master_cells: list[str]) -> tuple[dict[str, list], list[str]
 
 
 def grader_plan(master_cells: list[str], checks: list[dict], key_file: str, records_file: str,
-                cell_map: list[dict], answers_file: str | None = None) -> dict:
+                cell_map: list[dict], channel: str | None = None) -> dict:
     """What the guard cell needs: the check sources, the library names they use, the counterparts, the files.
 
     Args:
@@ -242,8 +242,8 @@ def grader_plan(master_cells: list[str], checks: list[dict], key_file: str, reco
       checks: one dict per exercise: ``label``, ``source`` (the master's check code), ``library`` (counterparts).
       key_file, records_file: where the HMAC key is read from (then deleted) and where records go.
       cell_map: per graded cell, ``{"sha": ..., "cell": submitted index or None}``.
-      answers_file: where the kernel records each check's answers for the grader's replay
-        (:mod:`dpgcore.checks._replay`); checks with ``verdict`` ``"kernel"`` record none.
+      channel: the grader's verdict server's socket (:mod:`dpgcore.checks._replay`): the checks whose
+        ``verdict`` is ``"grader"`` run there, not in the kernel; ``"kernel"`` ones run in the kernel.
     """
     bindings, modules = _check_bindings(master_cells)
     protected = {n: b for n, b in bindings.items() if b[0].split(".")[0] in PROTECTED_PACKAGES}
@@ -265,7 +265,7 @@ def grader_plan(master_cells: list[str], checks: list[dict], key_file: str, reco
         "checks": plan_checks,
         "key_file": key_file,
         "records_file": records_file,
-        "answers_file": answers_file,
+        "channel": channel,
         "cells": cell_map,
     }
 

@@ -61,7 +61,7 @@ class Exercise(NamedTuple):
     source: str  # the master's check code
     library: tuple  # counterparts: the library's own implementation of the exercise
     cell_id: str
-    verdict: str = "grader"  # "grader": decided by replaying the recorded answers outside the kernel; "kernel"
+    verdict: str = "grader"  # "grader": decided by the grader's verdict server outside the kernel; "kernel"
 
 
 def master_exercises(master: nbformat.NotebookNode, name: str = "master") -> list[Exercise]:
@@ -98,8 +98,8 @@ def master_exercises(master: nbformat.NotebookNode, name: str = "master") -> lis
         verdict = cell.metadata.get("verdict", "grader")
         if verdict not in VERDICTS:
             raise ValueError(
-                f"{name}, cell {index} (Exercise {label}): verdict must be \"grader\" (the answers replayed outside "
-                f"the kernel, the default) or \"kernel\" (its check traces the function), got {verdict!r}; fix the "
+                f"{name}, cell {index} (Exercise {label}): verdict must be \"grader\" (the check run by the grader "
+                f"outside the kernel, the default) or \"kernel\" (its check traces the function), got {verdict!r}; fix the "
                 "cell's metadata"
             )
         seen.add(label)
