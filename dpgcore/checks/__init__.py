@@ -4,7 +4,8 @@ Each check calls the student's function on the notebook's problem and on fresh
 random inputs, prints one line when it is right, and raises ``AssertionError``
 naming the exercise, the quantity, the worst element and the likeliest cause
 when it is not. Every check is built the same way (:mod:`dpgcore.checks._base`):
-it computes its reference, runs the student's function through
+its door (``@exercise_check``) looks at its arguments before any work; it then
+computes its reference, runs the student's function through
 ``call_on_copies`` (errors translated, inputs guarded against in-place
 changes), names the mistake with ``diagnose`` from one table per exercise of
 typical wrong answers (each computed from the inputs, compared at the check's

@@ -1,6 +1,7 @@
 """What every exercise check is made of.
 
-A check computes its reference first, then calls the student's function on
+A check looks at its own arguments first (:func:`exercise_check`, its door: the student's function, the
+seed, the notebook's problem), computes its reference, then calls the student's function on
 copies of the inputs (:func:`call_on_copies`), compares what comes back
 (:func:`compare`), and either prints one line (:func:`passed`) or raises
 ``AssertionError`` with a message a student can act on: the exercise, the
@@ -14,11 +15,15 @@ source (a check's reference formula) reaches the student's screen.
 from __future__ import annotations
 
 import copy
+import functools
+import inspect
+import re
 import traceback
 from typing import Callable, Iterable
 
 import numpy as np
 
+from dpgcore import _validate
 from dpgcore.gradcheck import relative_error
 
 __all__ = [
@@ -28,7 +33,9 @@ __all__ = [
     "call_on_copies",
     "compare",
     "diagnose",
+    "exercise_check",
     "explain_error",
+    "finite_numbers",
     "matches",
     "passed",
     "fail",
@@ -56,9 +63,90 @@ class CheckFailed(AssertionError):
         return [f"\x1b[0;31m{type(self).__name__}\x1b[0m: {' '.join(str(self).split())}"]
 
 
+def _label(label) -> str:
+    """An exercise's label, the non-empty string a check's messages open with."""
+    return _validate.string(label, "label", empty=False, what="the exercise's number, for example '1.2'")
+
+
 def fail(label: str, message: str) -> None:
     """Raise the check's :class:`CheckFailed`, prefixed with the exercise label (no traceback chained)."""
+    _label(label)
+    _validate.string(message, "message")
     raise CheckFailed(f"Exercise {label} {message}") from None
+
+
+def _optional_mdp(value, name: str):
+    from dpgcore.tabular import FiniteMDP
+
+    how = "the notebook's MDP, as tabular.random_mdp makes it, or None to check on fresh MDPs only"
+    return value if value is None else _validate.instance(value, name, FiniteMDP, how)
+
+
+def _optional_lqr(value, name: str):
+    from dpgcore.lqr import LQR
+
+    how = "the notebook's problem, as lqr.LQR or lqr.random_lqr makes it, or None to check on fresh problems only"
+    return value if value is None else _validate.instance(value, name, LQR, how)
+
+
+def _vae_params(value, name: str):
+    from dpgcore.rl.vae import VAEParams
+
+    return _validate.instance(value, name, VAEParams, "the notebook's trained VAE, as rl.vae.train_vae returns it")
+
+
+# What an exercise check's arguments other than ``student_fn`` may be, by name: the door of every check
+# (:func:`exercise_check`) looks each one up here, and a check with an argument missing here is refused when defined.
+ARGUMENTS = {
+    "seed": _validate.seed,
+    "mdp": _optional_mdp,
+    "prob": _optional_lqr,
+    "vae_params": _vae_params,
+}
+
+
+def exercise_check(check: Callable) -> Callable:
+    """An exercise's check with its door: its arguments are looked at before it draws an input or computes anything.
+
+    The exercise is the one the check's docstring opens with (``"Exercise 1.2: ..."``). Its first argument,
+    ``student_fn``, must be callable; a value instead (the function's result, a typo) is the exercise's failure,
+    :class:`CheckFailed`, saying to pass the function itself. Every other argument is checked by its name in
+    :data:`ARGUMENTS` (a ValueError naming it) and handed on as checked (a seed as an int). What the student's
+    function returns is not looked at here: a wrong answer gets the check's own named-mistake message.
+
+    Raises:
+      TypeError: when the check is defined, if its docstring names no exercise, its first argument is not
+        ``student_fn`` or an argument has no entry in :data:`ARGUMENTS`.
+    """
+    found = re.match(r"\s*Exercise (\d+\.\d+)\b", check.__doc__ or "")
+    signature = inspect.signature(check)
+    names = list(signature.parameters)
+    usage = f"{check.__name__}(" + ", ".join(
+        name if p.default is p.empty else f"{name}={p.default!r}" for name, p in signature.parameters.items()) + ")"
+    unknown = [name for name in names[1:] if name not in ARGUMENTS]
+    if found is None or names[:1] != ["student_fn"] or unknown:
+        raise TypeError(f"{check.__qualname__}: an exercise check opens its docstring with 'Exercise N.k', takes "
+                        f"student_fn first, and only arguments listed in dpgcore.checks._base.ARGUMENTS "
+                        f"({', '.join(ARGUMENTS)}); got {usage}")
+    label = found.group(1)
+
+    @functools.wraps(check)
+    def door(*args, **kwargs):
+        try:
+            bound = signature.bind(*args, **kwargs)
+        except TypeError as err:
+            raise TypeError(f"{usage}: {err}") from None
+        bound.apply_defaults()
+        for name, value in bound.arguments.items():
+            if name == "student_fn":
+                if not callable(value):
+                    fail(label, f"expects your function (student_fn), got {_validate.show(value)}; pass the function "
+                                "itself, not its result: its name without parentheses")
+            else:
+                bound.arguments[name] = ARGUMENTS[name](value, name)
+        return check(*bound.args, **bound.kwargs)
+
+    return door
 
 
 def _translate(err: Exception) -> str | None:
@@ -125,8 +213,10 @@ def call(label: str, fn: Callable, *args, explain: Callable[[Exception], str | N
     reading of an error, first); any other exception is reported with its type,
     its message and the student's line.
     """
-    if not callable(fn):
-        fail(label, f"expects a function, got {type(fn).__name__}; pass the function itself, not its result")
+    _label(label)
+    _validate.callable_(fn, "fn", "(the student's function; a check's door, exercise_check, refuses any other value)")
+    if explain is not None:
+        _validate.callable_(explain, "explain", "explain(err) -> str | None, or None")
     try:
         return fn(*args, **kwargs)
     except NotImplementedError:
@@ -158,7 +248,13 @@ def call_on_copies(label: str, fn: Callable, *args, names: Iterable[str] | None 
     The check computes its reference from the originals (before this call), so
     a function that mutates its inputs cannot spoil the expected value.
     """
-    names = list(names) if names is not None else [f"argument {i + 1}" for i in range(len(args))]
+    _label(label)
+    _validate.callable_(fn, "fn", "(the student's function; a check's door, exercise_check, refuses any other value)")
+    given = names
+    names = [f"argument {i + 1}" for i in range(len(args))] if names is None else (
+        list(names) if isinstance(names, Iterable) and not isinstance(names, (str, bytes)) else None)
+    if names is None or len(names) != len(args) or not all(isinstance(name, str) for name in names):
+        raise ValueError(f"names must be one string per argument ({len(args)}), got {_validate.show(given)}")
     copies = tuple(copy.deepcopy(a) if not callable(a) else a for a in args)
     out = call(label, fn, *copies, explain=explain)
     for name, before, after in zip(names, args, copies):
@@ -179,6 +275,17 @@ def _arrays(value):
         return [np.asarray(leaf, dtype=np.float64) for leaf in _leaves(value)]
     except (TypeError, ValueError):
         return None
+
+
+def finite_numbers(value) -> bool:
+    """True when ``value`` (an array, a number or a pytree of them) holds numbers only, all of them finite."""
+    leaves = _arrays(value)
+    return leaves is not None and all(np.all(np.isfinite(leaf)) for leaf in leaves)
+
+
+def _tolerance(rtol) -> float:
+    """A check's tolerance: a finite number >= 0 (0 compares exactly, as for integer counters)."""
+    return _validate.real(rtol, "rtol", low=0.0, what="relative tolerance")
 
 
 def matches(yours, candidate, rtol: float = 1e-7) -> bool:
@@ -214,6 +321,18 @@ def diagnose(yours, expected, mistakes, rtol: float = 1e-7, pointer: str = "") -
       the matching mistake's message; when several candidates give the same answer here, all of them
       (the student's answer cannot tell them apart); else the fallback.
     """
+    if not finite_numbers(expected):
+        raise ValueError(f"expected must be the check's reference, finite numbers (an array, a number or a pytree of "
+                         f"them), got {_validate.show(expected)}")
+    if isinstance(mistakes, (str, bytes)) or not isinstance(mistakes, Iterable):
+        raise ValueError(f"mistakes must be a list of (candidate, message) pairs, got {_validate.show(mistakes)}")
+    mistakes = list(mistakes)
+    for entry in mistakes:
+        if not (isinstance(entry, (tuple, list)) and len(entry) == 2 and isinstance(entry[1], str)):
+            raise ValueError(f"mistakes must be (candidate, message) pairs with a string message, got an entry "
+                             f"{_validate.show(entry)}")
+    rtol = _tolerance(rtol)
+    _validate.string(pointer, "pointer")
     fallback = f"{SEE_HINTS} {pointer}".strip()
     if matches(yours, expected, rtol):
         return fallback
@@ -265,8 +384,18 @@ def compare(
 
     Returns:
       the largest relative error, for :func:`passed`.
+
+    Raises:
+      CheckFailed: when ``yours`` is not an array of ``expected``'s shape, is not finite or is off by more than ``rtol``.
+      ValueError: for the check's own arguments (a reference that is not finite numbers, a negative ``rtol``).
     """
-    expected = np.asarray(expected, dtype=np.float64)
+    _label(label)
+    _validate.string(quantity, "quantity")
+    expected = _validate.array(expected, "expected", what="the check's reference")
+    rtol = _tolerance(rtol)
+    _validate.string(hint, "hint")
+    if describe is not None:
+        _validate.callable_(describe, "describe", "describe(index) -> str, or None")
     try:
         yours = np.asarray(yours, dtype=np.float64)
     except (TypeError, ValueError):
@@ -313,6 +442,9 @@ def scalar_or_none(value) -> float | None:
 
 def passed(label: str, max_error: float | None = None) -> None:
     """Print the one-line success message."""
+    _label(label)
+    if max_error is not None:
+        max_error = _validate.real(max_error, "max_error", low=0.0, what="largest relative error")
     if max_error is None:
         print(f"Exercise {label} passed.")
     else:

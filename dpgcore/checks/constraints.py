@@ -11,7 +11,16 @@ from __future__ import annotations
 import numpy as np
 
 from dpgcore import constraints
-from dpgcore.checks._base import call_on_copies, compare, diagnose, explain_error, fail, passed, scalar_or_none
+from dpgcore.checks._base import (
+    call_on_copies,
+    compare,
+    diagnose,
+    exercise_check,
+    explain_error,
+    fail,
+    passed,
+    scalar_or_none,
+)
 
 __all__ = ["project_reacher", "reacher_lmo", "wedge_angle"]
 
@@ -130,6 +139,7 @@ _reacher_error = explain_error(ValueError, "none of your candidates was allowed 
                                ("empty", "zero-size"))
 
 
+@exercise_check
 def project_reacher(student_fn, seed: int = 101) -> None:
     """Exercise 10.1: ``student_fn(x, slab, radius2)`` is the Euclidean projection of one point ``x (2,)`` onto the Reacher set."""
     label = "10.1"
@@ -151,6 +161,9 @@ def project_reacher(student_fn, seed: int = 101) -> None:
             if shapes != {(2,)}:
                 fail(label, f"(projection of one point): returned shape {sorted(shapes)[0]}, expected (2,)")
             yours = np.stack(yours)
+            if not np.all(np.isfinite(yours)):
+                fail(label, f"(projection of one point): returned a non-finite value (NaN or inf) for slab = {slab}, "
+                            f"radius2 = {radius2}: the projection of a finite point is a finite point of the set")
             seen_x.append(pts), seen_y.append(yours), seen_e.append(expected)
             where = f"for slab = {slab}, radius2 = {radius2}, a point {_WHERE[region]}"
             violation = np.asarray(constraints.reacher_violation(yours, slab, radius2))
@@ -204,6 +217,7 @@ def _lmo_mistakes(g_all, expected_all, slab, radius2):
     ]
 
 
+@exercise_check
 def reacher_lmo(student_fn, seed: int = 102) -> None:
     """Exercise 10.2: ``student_fn(g, slab, radius2)`` is argmax over the Reacher set of <g, c> for one ``g (2,)``."""
     label = "10.2"
@@ -226,6 +240,9 @@ def reacher_lmo(student_fn, seed: int = 102) -> None:
                 fail(label, f"(linear step for one g): returned shape {y.shape}, expected (2,)")
             ys.append(y)
         ys = np.stack(ys)
+        if not np.all(np.isfinite(ys)):
+            fail(label, f"(linear step): returned a non-finite value (NaN or inf) for slab = {slab}, radius2 = {radius2}: "
+                        "the maximiser over a bounded set is a finite point of it")
         for g, e, y in zip(g_all, expected_all, ys):
             gap = float(g @ e - g @ y)
             viol = float(constraints.reacher_violation(y, slab, radius2))
@@ -268,6 +285,7 @@ def _wedge_mistakes(slab, radius2):
     ]
 
 
+@exercise_check
 def wedge_angle(student_fn, seed: int = 103) -> None:
     """Exercise 10.3: ``student_fn(slab, radius2)`` is the opening angle, in radians, of each corner's wedge of the set
     ``{|x1 + x2| <= slab, x1^2 + x2^2 <= radius2}``, for the deck's set, two others and four fresh ones."""

@@ -7,7 +7,17 @@ from __future__ import annotations
 import numpy as np
 
 from dpgcore import distributional, tabular
-from dpgcore.checks._base import SEE_HINTS, as_array, call_on_copies, compare, diagnose, explain_error, fail, passed
+from dpgcore.checks._base import (
+    SEE_HINTS,
+    as_array,
+    call_on_copies,
+    compare,
+    diagnose,
+    exercise_check,
+    explain_error,
+    fail,
+    passed,
+)
 
 __all__ = ["categorical_projection", "cramer_distance", "closed_support", "variance_bound", "nstep_distribution_target"]
 
@@ -77,6 +87,7 @@ _projection_error = explain_error(IndexError, "an atom's index ran past the supp
                                   "was not moved to the nearest end first.")
 
 
+@exercise_check
 def categorical_projection(student_fn, seed: int = 111) -> None:
     """Exercise 11.1: ``student_fn(atoms, probs, support)`` projects a categorical onto the support, ``(K,)``."""
     label = "11.1"
@@ -117,6 +128,7 @@ def categorical_projection(student_fn, seed: int = 111) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def cramer_distance(student_fn, seed: int = 112) -> None:
     """Exercise 11.2: ``student_fn(support, p, q)`` is the Cramér (l2) distance of two distributions on ``support``."""
     label = "11.2"
@@ -157,6 +169,7 @@ def cramer_distance(student_fn, seed: int = 112) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def closed_support(student_fn, seed: int = 113) -> None:
     """Exercise 11.3: ``student_fn(rewards, gamma)`` is the smallest interval closed under every x -> r + gamma x."""
     label = "11.3"
@@ -219,6 +232,7 @@ def _measured_excess(arrays, gamma, support) -> float:
     return float(np.max(eta @ z**2 - (eta @ z) ** 2 - np.asarray(distributional.return_moments(mdp, actions)[1])))
 
 
+@exercise_check
 def variance_bound(student_fn, seed: int = 114) -> None:
     r"""Exercise 11.4: ``student_fn(spacing, gamma)`` is the bound on the categorical fixed point's variance excess that
     the worst case of one projection, carried through the excess's own Bellman equation, gives.
@@ -311,6 +325,7 @@ _window_error = explain_error(IndexError, "a window ran past the end of the stre
                               "steps are cut short at the last transition; they bootstrap from the distribution after it.")
 
 
+@exercise_check
 def nstep_distribution_target(student_fn, seed: int = 123) -> None:
     """Exercise 12.3: ``student_fn(rewards, terminated, truncated, next_probs, support, gamma, n)`` is D4PG's projected
     n-step target distribution for every window start of the stream, ``(T, K)``."""

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, passed
 
 __all__ = ["central_difference", "quadratic_form_gradient", "softmax_transition_jacobian"]
 
@@ -34,6 +34,7 @@ def _differences(f, x, h):
     return forward, backward, central
 
 
+@exercise_check
 def central_difference(student_fn, seed: int = 0) -> None:
     """Exercise 0.1: ``student_fn(f, x, h)`` is the central-difference gradient of scalar ``f`` at ``x`` with step ``h``."""
     label = "0.1"
@@ -69,6 +70,7 @@ def central_difference(student_fn, seed: int = 0) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def quadratic_form_gradient(student_fn, seed: int = 0) -> None:
     """Exercise 0.2: ``student_fn(A, b, x)`` is the gradient of ``x^T A x + b^T x`` (A not symmetric)."""
     label = "0.2"
@@ -104,6 +106,7 @@ def _softmax(z):
     return e / e.sum()
 
 
+@exercise_check
 def softmax_transition_jacobian(student_fn, seed: int = 0) -> None:
     r"""Exercise 0.3: ``student_fn(W, c, a)`` is :math:`\partial p / \partial a`, ``(n, m)``, for ``p = softmax(W a + c)``."""
     label = "0.3"

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from dpgcore import noise
-from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, passed
 
 __all__ = ["ou_exact_step", "ar1_stationary_variance", "euler_stationary_variance", "ou_variance_after_reset"]
 
@@ -22,6 +22,7 @@ def _exact_coefficients(theta, sigma, dt):
     return noise.OrnsteinUhlenbeck(theta, sigma, dt).coefficients("exact")
 
 
+@exercise_check
 def ou_exact_step(student_fn, seed: int = 21) -> None:
     """Exercise 5.1: ``student_fn(x, xi, theta, sigma, dt, mu)`` is one exact OU step."""
     label = "5.1"
@@ -67,6 +68,7 @@ def ou_exact_step(student_fn, seed: int = 21) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def ar1_stationary_variance(student_fn, seed: int = 22) -> None:
     """Exercise 5.2: ``student_fn(a, b)`` is the stationary variance of x' = a x + b xi."""
     label = "5.2"
@@ -97,6 +99,7 @@ def ar1_stationary_variance(student_fn, seed: int = 22) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def euler_stationary_variance(student_fn, seed: int = 23) -> None:
     """Exercise 5.3: ``student_fn(theta, sigma, dt)`` is the Euler chain's stationary variance."""
     label = "5.3"
@@ -127,6 +130,7 @@ def euler_stationary_variance(student_fn, seed: int = 23) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def ou_variance_after_reset(student_fn, seed: int = 24) -> None:
     """Exercise 5.4: ``student_fn(theta, sigma, dt, k)`` is Var x_k of the exact OU chain started at x_0 = 0."""
     label = "5.4"

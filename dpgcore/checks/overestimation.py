@@ -10,7 +10,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from dpgcore import overestimation
-from dpgcore.checks._base import call_on_copies, compare, diagnose, explain_error, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, explain_error, passed
 
 __all__ = ["clipped_double_estimate", "expected_max_of_two", "bias_fixed_point", "clipped_double_bias", "first_order_overestimate"]
 
@@ -26,6 +26,7 @@ _table_index_error = explain_error(IndexError, "the tables are (rows, actions), 
                                    "A[a_star, ...].")
 
 
+@exercise_check
 def clipped_double_estimate(student_fn, seed: int = 41) -> None:
     """Exercise 8.1: ``student_fn(A, B)`` is min(A[a*], B[a*]) per row, a* = argmax of the row of A."""
     label = "8.1"
@@ -63,6 +64,7 @@ def clipped_double_estimate(student_fn, seed: int = 41) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def expected_max_of_two(student_fn, seed: int = 42) -> None:
     """Exercise 8.2: ``student_fn(mu1, mu2, sigma1, sigma2, rho)`` is E max(X1, X2) for correlated Gaussians."""
     label = "8.2"
@@ -105,6 +107,7 @@ def expected_max_of_two(student_fn, seed: int = 42) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def bias_fixed_point(student_fn, seed: int = 43) -> None:
     """Exercise 8.3: ``student_fn(gamma, c, sigma)`` is the fixed point of b <- gamma (c sigma + b)."""
     label = "8.3"
@@ -134,6 +137,7 @@ def bias_fixed_point(student_fn, seed: int = 43) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def clipped_double_bias(student_fn, seed: int = 44) -> None:
     """Exercise 8.4: ``student_fn(K, sigma)`` is the bias of min(A[a*], B[a*]) for K equal true values, i.i.d. N(0, sigma^2) errors.
 
@@ -171,6 +175,7 @@ def clipped_double_bias(student_fn, seed: int = 44) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def first_order_overestimate(student_fn, seed: int = 45) -> None:
     """Exercise 8.5: ``student_fn(alpha, amplitude, frequencies, d)`` is the first-order value overestimate of one step.
 

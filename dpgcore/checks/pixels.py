@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import pixels
-from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, passed, scalar_or_none
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, fail, passed, scalar_or_none
 
 __all__ = ["gaussian_kl", "reparameterized_sample", "baselined_score_variance"]
 
@@ -21,6 +21,7 @@ FLOAT64 = 1e-10
 EXACT_VARIANCE = 1e-10
 
 
+@exercise_check
 def gaussian_kl(student_fn, seed: int = 131) -> None:
     r"""Exercise 13.1: ``student_fn(mean, log_var)`` is KL(N(mean, diag exp(log_var)) || N(0, I)), summed over the last axis."""
     label = "13.1"
@@ -68,6 +69,7 @@ def gaussian_kl(student_fn, seed: int = 131) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def reparameterized_sample(student_fn, seed: int = 132) -> None:
     r"""Exercise 13.2: ``student_fn(mean, log_var, eps)`` is a sample of N(mean, diag exp(log_var)), differentiable in jax."""
     label = "13.2"
@@ -154,6 +156,7 @@ def _score_variance_mistakes(sets, expected):
     ]
 
 
+@exercise_check
 def baselined_score_variance(student_fn, seed: int = 135) -> None:
     r"""Exercise 13.5: ``student_fn(f0, f1, f2, f3, sigma)`` is the exact per-sample variance of the score-function
     estimate ``(f(z) - f(mu)) eps / sigma`` of d/dmu E f(mu + sigma eps), for the cubic f with f^(k)(mu) = fk."""

@@ -14,6 +14,7 @@ import io
 from typing import Callable, Iterable
 
 from dpgcore._summary import ExerciseResult, format_summary
+from dpgcore._validate import show
 
 __all__ = ["summary"]
 
@@ -39,14 +40,16 @@ def summary(entries: Iterable[tuple[str, int, Callable[[], object]]]) -> list[Ex
       entries: ``(label, points, check)`` per exercise, in the notebook's order; ``points`` is the
         exercise's weight in grading (its check cell's metadata), ``check`` runs its check cell's call.
     """
+    if isinstance(entries, (str, bytes)) or not isinstance(entries, Iterable):
+        raise ValueError(f"entries must be a list of (label, points, check) triples, got {show(entries)}")
     entries = list(entries)
     if not entries:
-        raise ValueError("summary needs at least one (label, points, check) entry; pass the notebook's exercises")
-    results = []
+        raise ValueError("entries must hold at least one (label, points, check) triple; pass the notebook's exercises")
     for entry in entries:
-        if len(entry) != 3 or not callable(entry[2]) or isinstance(entry[1], bool) or not isinstance(entry[1], int):
-            raise ValueError(f"each summary entry is (label, points, check) with integer points and a callable check, "
-                             f"got {entry!r}")
-        results.append(_run(*entry))
+        if not (isinstance(entry, (tuple, list)) and len(entry) == 3 and isinstance(entry[0], str)
+                and isinstance(entry[1], int) and not isinstance(entry[1], bool) and entry[1] >= 0 and callable(entry[2])):
+            raise ValueError(f"entries must be (label, points, check) triples: a string label, integer points >= 0 and "
+                             f"a check to call; got an entry {show(entry)}")
+    results = [_run(*entry) for entry in entries]
     print(format_summary(results))
     return results

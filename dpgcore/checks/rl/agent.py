@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, fail, passed
 from dpgcore.rl import agent as agent_lib
 from dpgcore.rl import networks
 from dpgcore.rl.replay import Batch
@@ -33,6 +33,7 @@ def _flags(rng, n):
     return terminated, truncated
 
 
+@exercise_check
 def td_target(student_fn, seed: int = 31) -> None:
     """Exercise 6.1: ``student_fn(reward, terminated, truncated, q_next, gamma)`` is the critic's TD target."""
     label = "6.1"
@@ -76,6 +77,7 @@ def _tiny_agent(seed, obs_dim, low, high, n_critics):
     return agent_lib.agent_init(jax.random.key(seed), obs_dim, len(low), low, high, config)
 
 
+@exercise_check
 def actor_loss(student_fn, seed: int = 32) -> None:
     r"""Exercise 6.2: ``student_fn(actor, critic, obs, action_scale, action_offset)`` is :math:`-\mathbb{E}_s Q_1(s, \mu(s))`.
 
@@ -137,6 +139,7 @@ def actor_loss(student_fn, seed: int = 32) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def polyak_update(student_fn, seed: int = 33) -> None:
     """Exercise 6.3: ``student_fn(target, online, tau)`` moves every target leaf a fraction tau towards online.
 
@@ -181,6 +184,7 @@ def polyak_update(student_fn, seed: int = 33) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def clipped_double_q_target(student_fn, seed: int = 34) -> None:
     """Exercise 7.1: ``student_fn(reward, terminated, q1_next, q2_next, gamma)`` is TD3's clipped double-Q target."""
     label = "7.1"
@@ -220,6 +224,7 @@ def clipped_double_q_target(student_fn, seed: int = 34) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def smoothed_target_action(student_fn, seed: int = 35) -> None:
     """Exercise 7.2: ``student_fn(next_action, eps, noise_clip, low, high)`` is TD3's smoothed target action.
 
@@ -265,6 +270,7 @@ def smoothed_target_action(student_fn, seed: int = 35) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def actor_update_steps(student_fn, seed: int = 36) -> None:
     """Exercise 7.3: ``student_fn(n_critic_updates, policy_delay)`` lists (1-based) the critic updates followed by an actor update.
 
@@ -322,6 +328,7 @@ def _random_td3_problem(rng, seed, obs_dim, low, high, n):
     return config, state, batch
 
 
+@exercise_check
 def td3_target(student_fn, seed: int = 37) -> None:
     """Exercise 7.4: ``student_fn(state, batch, eps, gamma, noise_clip)`` is TD3's whole critic target, from the networks.
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from dpgcore.checks._base import call_on_copies, compare, diagnose, fail, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, fail, passed
 from dpgcore.rl import agent as agent_lib
 from dpgcore.rl import networks
 from dpgcore.rl.replay import Batch
@@ -180,6 +180,7 @@ DDPG_MISTAKES = [
 ]
 
 
+@exercise_check
 def ddpg_update(student_fn, seed: int = 38) -> None:
     """Exercise 6.4: ``student_fn(state, batch, gamma, tau, actor_optimizer, critic_optimizer)`` is DDPG's whole update.
 
@@ -240,6 +241,7 @@ TD3_MISTAKES = [
 ]
 
 
+@exercise_check
 def td3_update(student_fn, seed: int = 39) -> None:
     """Exercise 7.5: ``student_fn(state, batch, eps, gamma, tau, noise_clip, policy_delay, actor_optimizer, critic_optimizer)``.
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dpgcore.checks._base import as_array, call_on_copies, compare, diagnose, explain_error, passed
+from dpgcore.checks._base import as_array, call_on_copies, compare, diagnose, exercise_check, explain_error, passed
 from dpgcore.rl import nstep
 
 __all__ = ["nstep_target"]
@@ -24,6 +24,7 @@ _window_error = explain_error(IndexError, "a window ran past the end of the stre
                               "steps are cut short at the last transition; they bootstrap from the value after it.")
 
 
+@exercise_check
 def nstep_target(student_fn, seed: int = 121) -> None:
     """Exercise 12.1: ``student_fn(rewards, terminated, truncated, next_values, gamma, n)`` is the n-step target, ``(T,)``."""
     label = "12.1"

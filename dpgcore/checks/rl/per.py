@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dpgcore.checks._base import as_array, call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import as_array, call_on_copies, compare, diagnose, exercise_check, passed
 from dpgcore.rl import per
 
 __all__ = ["priority_weights"]
@@ -13,6 +13,7 @@ __all__ = ["priority_weights"]
 FLOAT64 = 1e-10
 
 
+@exercise_check
 def priority_weights(student_fn, seed: int = 122) -> None:
     """Exercise 12.2: ``student_fn(priorities, alpha, beta)`` is the normalised importance weights, ``(N,)``."""
     label = "12.2"

@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 from dpgcore import pixels
-from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, finite_numbers, passed
 from dpgcore.rl import vae
 from dpgcore.rl.networks import mlp_apply_numpy
 
@@ -19,6 +19,7 @@ __all__ = ["encode_observation"]
 ENCODER_FLOAT32 = 1e-3
 
 
+@exercise_check
 def encode_observation(student_fn, vae_params, seed: int = 134) -> None:
     r"""Exercise 13.4: ``student_fn(vae_params, qpos, qvel)`` is the wrapped observation ``[encoder mean of the frame, qvel]``.
 
@@ -59,7 +60,7 @@ def encode_observation(student_fn, vae_params, seed: int = 134) -> None:
                 (lambda: out(flat / 255.0)[:k], "Append the measurements qvel: a single frame cannot show velocities."),
             ], ENCODER_FLOAT32, pointer="Render the frame from qpos, scale it as the VAE saw it in training, encode, and "
                                         "append the measurements.")
-            if np.shape(yours) == expected.shape:
+            if np.shape(yours) == expected.shape and finite_numbers(yours):  # else compare below says what is wrong
                 again = call_on_copies(label, student_fn, params, qpos, qvel, names=["vae_params", "qpos", "qvel"])
                 compare(label, f"observation at qpos {np.round(qpos, 3)}, a second call", again, yours, 1e-9,
                         "Two calls with the same qpos and qvel gave different observations. The agent needs a "

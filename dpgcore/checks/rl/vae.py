@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore.checks._base import call_on_copies, compare, diagnose, explain_error, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, explain_error, passed
 from dpgcore.rl import vae
 
 __all__ = ["elbo"]
@@ -30,6 +30,7 @@ _elbo_shape_error = explain_error((ValueError, TypeError), "a term with one entr
                                   ("broadcast", "shapes"))
 
 
+@exercise_check
 def elbo(student_fn, seed: int = 133) -> None:
     r"""Exercise 13.3: ``student_fn(params, x, eps, obs_sigma)`` is the one-sample ELBO of each image (nats)."""
     label = "13.3"

@@ -10,12 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import tabular
-from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, passed
 from dpgcore.checks.tabular import _problems
 
 __all__ = ["compatible_weights"]
 
 
+@exercise_check
 def compatible_weights(student_fn, mdp=None, seed: int = 7) -> None:
     """Exercise 3.2: ``student_fn(jacobians, d, dqda)`` is the compatible critic's least-squares ``w``, ``(k,)``."""
     label = "3.2"

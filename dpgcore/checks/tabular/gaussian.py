@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, passed
 
 __all__ = ["gaussian_score", "gaussian_expectation", "cubic_gap_constant"]
 
@@ -20,6 +20,7 @@ __all__ = ["gaussian_score", "gaussian_expectation", "cubic_gap_constant"]
 EXACT = 1e-9
 
 
+@exercise_check
 def gaussian_score(student_fn, seed: int = 4) -> None:
     """Exercise 2.1: ``student_fn(a, mu, sigma)`` is grad_mu log N(a; mu, sigma^2 I), shaped like ``a``."""
     label = "2.1"
@@ -60,6 +61,7 @@ def _quadrature(f, mu, sigma, n_points, kind="e", node_scale=None):
     return float(np.sum(w * f(mu + sigma * x)))
 
 
+@exercise_check
 def gaussian_expectation(student_fn, seed: int = 5) -> None:
     """Exercise 2.2: ``student_fn(f, mu, sigma, n_points)`` is E f(a), a ~ N(mu, sigma^2), by Gauss-Hermite."""
     label = "2.2"
@@ -120,6 +122,7 @@ def _cubic_mean_gradient(b, H, T, mu):
     return total
 
 
+@exercise_check
 def cubic_gap_constant(student_fn, seed: int = 9) -> None:
     """Exercise 2.3: ``student_fn(b, H, T, mu)`` is C with SPG - DPG = sigma^2 C (gamma = 0, cubic reward), ``(m,)``."""
     label = "2.3"

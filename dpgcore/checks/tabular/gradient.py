@@ -11,12 +11,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import tabular
-from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, passed
 from dpgcore.checks.tabular import EXACT, NOTEBOOK_GAMMA, _problems, _resolvent, _state_component, _typed_gamma
 
 __all__ = ["assemble_dpg", "value_gradient"]
 
 
+@exercise_check
 def assemble_dpg(student_fn, mdp=None, seed: int = 3) -> None:
     """Exercise 1.3: ``student_fn(d, dqda, gamma)`` is the DPG of a table policy, ``(n, m)``."""
     label = "1.3"
@@ -65,6 +66,7 @@ def _policy_problem(problem, rng, k_features=3):
     return flat, theta.reshape(-1), jac, ev
 
 
+@exercise_check
 def value_gradient(student_fn, mdp=None, seed: int = 8) -> None:
     """Exercise 1.4: ``student_fn(P, dqda, jacobians, gamma)`` is grad_theta V^mu, ``(n, k)``, from its Bellman equation."""
     label = "1.4"

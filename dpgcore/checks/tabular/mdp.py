@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from dpgcore import tabular
-from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, passed
 from dpgcore.checks.tabular import EXACT, NOTEBOOK_GAMMA, _problems, _resolvent, _state_component, _typed_gamma
 
 __all__ = ["action_value_gradient", "state_visitation"]
@@ -28,6 +28,7 @@ def _dqda_parts(p, gamma, actions, V):
     return reward, gamma * dynamics, gamma * no_normaliser
 
 
+@exercise_check
 def action_value_gradient(student_fn, mdp=None, seed: int = 1) -> None:
     """Exercise 1.1: ``student_fn(params, gamma, actions, V)`` is grad_a Q(s, a) at a = actions[s], ``(n, m)``."""
     label = "1.1"
@@ -61,6 +62,7 @@ def action_value_gradient(student_fn, mdp=None, seed: int = 1) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def state_visitation(student_fn, mdp=None, seed: int = 2) -> None:
     """Exercise 1.2: ``student_fn(P, mu0, gamma)`` is the normalised discounted visitation ``(n,)``."""
     label = "1.2"

@@ -10,12 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import tabular
-from dpgcore.checks._base import call_on_copies, compare, diagnose, passed
+from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, passed
 from dpgcore.checks.tabular import EXACT, NOTEBOOK_GAMMA, _problems, _resolvent, _state_component, _typed_gamma
 
 __all__ = ["dropped_term", "offpolicy_dpg"]
 
 
+@exercise_check
 def dropped_term(student_fn, mdp=None, seed: int = 6) -> None:
     """Exercise 3.1: ``student_fn(P, dqda, d_beta, gamma)`` is the term off-policy DPG drops, ``(n, m)``."""
     label = "3.1"
@@ -47,6 +48,7 @@ def dropped_term(student_fn, mdp=None, seed: int = 6) -> None:
     passed(label, worst)
 
 
+@exercise_check
 def offpolicy_dpg(student_fn, mdp=None, seed: int = 10) -> None:
     """Exercise 3.3: ``student_fn(features, scale, theta, d_beta, dqda)`` is the off-policy DPG of a tanh-linear policy, ``(k, m)``."""
     label = "3.3"
