@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import re
 
+from dpgcore import _validate
+
 __all__ = ["check_scheduler", "connect", "run_tasks"]
 
 _ADDRESS = re.compile(r"^(tcp|tls|inproc|ucx|ws|wss)://[^\s/:]+(:\d{1,5})?$")
@@ -23,6 +25,7 @@ def check_scheduler(address) -> str:
 def connect(address: str, seconds: float = 20.0):
     """A ``distributed.Client`` on ``address``; a one-line ValueError when nothing answers in ``seconds``."""
     address = check_scheduler(address)
+    _validate.real(seconds, "seconds", low=0.0, low_open=True, what="timeout")
     try:
         from distributed import Client
     except ImportError:

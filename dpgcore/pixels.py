@@ -33,7 +33,10 @@ from typing import Callable
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore import _float64  # noqa: F401  (float64 theory: see dpgcore/_float64.py)
+from dpgcore import (
+    _float64,  # noqa: F401  (float64 theory: see dpgcore/_float64.py)
+    _validate,
+)
 
 __all__ = [
     "HEIGHT",
@@ -100,7 +103,7 @@ def render(qpos) -> np.ndarray:
     Raises:
       ValueError: if ``qpos`` is not ``(..., 2)`` or not finite.
     """
-    q = np.asarray(qpos, dtype=np.float64)
+    q = _validate.array(qpos, "qpos", finite=False, what="cart x and pole angle")
     if q.ndim not in (1, 2) or q.shape[-1] != 2:
         raise ValueError(
             f"qpos must have shape (2,) or (N, 2) = (cart x, pole angle), got {q.shape}; pass env.unwrapped.data.qpos"
@@ -138,6 +141,8 @@ def _coverage(signed_distance):
 
 def frames_to_inputs(frames) -> np.ndarray:
     """uint8 frames ``(..., H, W)`` as float32 VAE inputs ``(..., H*W)`` in [0, 1]."""
+    if frames is None or isinstance(frames, (str, bytes)):
+        raise ValueError(f"frames must be uint8 images (from pixels.render), got {_validate.show(frames)}")
     f = np.asarray(frames)
     if f.ndim < 2:
         raise ValueError(f"frames must have shape (..., height, width), got {f.shape}")
@@ -149,6 +154,51 @@ def frames_to_inputs(frames) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------------------------
 # Gaussian identities (any precision; float64 in the checks)
 # ---------------------------------------------------------------------------------------------------------------
+# Each checks its arguments once, where they are concrete; under jax.grad or jit (the VAE's training step) a traced
+# argument only has its shape checked, and the result is not inspected.
+
+
+def _arg(x, name: str, what: str = "", ndim: int | None = None):
+    """``x`` checked (real, finite, at least one dimension) and returned in its own precision."""
+    checked = _validate.array(x, name, what=what, ndim=ndim)
+    if _validate._is_tracer(x):
+        return x
+    if checked.ndim == 0:
+        raise ValueError(f"{name} must be an array of at least one dimension (..., d), got a scalar {float(checked)}")
+    return x if _validate._is_array(x) else jnp.asarray(checked)
+
+
+def _same_shape(**arrays) -> None:
+    """The arguments broadcast together (leading axes may broadcast; the last, the dimension d, too)."""
+    shapes = {name: tuple(np.shape(a)) for name, a in arrays.items()}
+    try:
+        np.broadcast_shapes(*shapes.values())
+    except ValueError:
+        shown = ", ".join(f"{name} {shape}" for name, shape in shapes.items())
+        raise ValueError(f"{' and '.join(shapes)} must have shapes that broadcast together, got {shown}") from None
+
+
+def _finite_result(out, what: str, **args):
+    """``out``, unless it is concrete and holds a NaN or inf: then which inputs are too large for float64."""
+    values = (out,) if not isinstance(out, dict) else tuple(out.values())
+    if any(_validate._is_tracer(v) for v in values) or all(np.all(np.isfinite(np.asarray(v))) for v in values):
+        return out
+    sizes = ", ".join(f"{name} up to {float(np.max(np.abs(np.asarray(v, np.float64)))):.3g} in magnitude"
+                      for name, v in args.items() if not _validate._is_tracer(v))
+    raise ValueError(f"{what} overflows float64 at these inputs ({sizes}); rescale them")
+
+
+def _check_nodes(n_nodes) -> int:
+    """A Gauss-Hermite order, priced: the nodes come from an eigenvalue problem of size n_nodes."""
+    n_nodes = _validate.count(n_nodes, "n_nodes", what="quadrature nodes")
+    _validate.fits(float(n_nodes) ** 2, "n_nodes", n_nodes, "the Gauss-Hermite eigenvalue problem")
+    _validate.work(float(n_nodes) ** 3 * 1e-9, "n_nodes", n_nodes, "the Gauss-Hermite nodes")
+    return n_nodes
+
+
+def _scalar(x, name: str, positive: bool = False):
+    return _validate.real(x, name, low=0.0 if positive else None, low_open=positive,
+                          what="standard deviation" if positive else "")
 
 
 def gaussian_kl(mean, log_var):
@@ -164,21 +214,38 @@ def gaussian_kl(mean, log_var):
 
     Returns:
       ``(...)``, non-negative, zero only at ``mean = 0, log_var = 0``.
+
+    Raises:
+      ValueError: an argument not a finite real array, shapes that do not broadcast, or inputs so large the KL
+      overflows float64.
     """
-    return 0.5 * jnp.sum(jnp.exp(log_var) + mean**2 - 1.0 - log_var, axis=-1)
+    mean, log_var = _arg(mean, "mean"), _arg(log_var, "log_var")
+    _same_shape(mean=mean, log_var=log_var)
+    out = 0.5 * jnp.sum(jnp.exp(log_var) + mean**2 - 1.0 - log_var, axis=-1)
+    return _finite_result(out, "the KL", mean=mean, log_var=log_var)
 
 
 def reparameterize(mean, log_var, eps):
     r""":math:`z = \mu + \sigma\odot\epsilon`, :math:`\sigma = \exp(\tfrac12\log\sigma^2)`: a sample of
     :math:`N(\mu, \mathrm{diag}\,\sigma^2)` that is a differentiable function of :math:`(\mu, \log\sigma^2)`
     when :math:`\epsilon \sim N(0, I)` is drawn outside. Shapes broadcast."""
-    return mean + jnp.exp(0.5 * log_var) * eps
+    mean, log_var, eps = _arg(mean, "mean"), _arg(log_var, "log_var"), _arg(eps, "eps")
+    _same_shape(mean=mean, log_var=log_var, eps=eps)
+    out = mean + jnp.exp(0.5 * log_var) * eps
+    return _finite_result(out, "the sample", mean=mean, log_var=log_var, eps=eps)
 
 
 def gaussian_log_likelihood(x, mean, sigma):
-    r""":math:`\log N(x; \text{mean}, \sigma^2 I) = -\tfrac12\sum_i (x_i - m_i)^2/\sigma^2 - D\log(\sigma\sqrt{2\pi})`, over the last axis."""
+    r""":math:`\log N(x; \text{mean}, \sigma^2 I) = -\tfrac12\sum_i (x_i - m_i)^2/\sigma^2 - D\log(\sigma\sqrt{2\pi})`, over the last axis.
+
+    ``x`` and ``mean`` are ``(..., D)`` and broadcast; ``sigma > 0`` is a number.
+    """
+    x, mean = _arg(x, "x"), _arg(mean, "mean")
+    sigma = _validate.real(sigma, "sigma", low=0.0, low_open=True, what="standard deviation")
+    _same_shape(x=x, mean=mean)
     d = x.shape[-1]
-    return -0.5 * jnp.sum(((x - mean) / sigma) ** 2, axis=-1) - d * jnp.log(sigma * jnp.sqrt(2.0 * jnp.pi))
+    out = -0.5 * jnp.sum(((x - mean) / sigma) ** 2, axis=-1) - d * jnp.log(sigma * jnp.sqrt(2.0 * jnp.pi))
+    return _finite_result(out, "the log-likelihood", x=x, mean=mean)
 
 
 @functools.lru_cache(maxsize=16)
@@ -200,16 +267,24 @@ def gauss_hermite_expectation(f: Callable, mean, std, n_nodes: int = 64):
       mean, std: scalars (std > 0).
       n_nodes: at least 1.
     """
-    if int(n_nodes) < 1:
-        raise ValueError(f"n_nodes must be a positive integer, got {n_nodes}")
-    nodes, weights = _hermite_nodes(int(n_nodes))
-    return jnp.sum(jnp.asarray(weights) * f(mean + std * jnp.asarray(nodes)))
+    _validate.callable_(f, "f", "mapping an array of nodes to values")
+    mean, std = _scalar(mean, "mean"), _scalar(std, "std", positive=True)
+    nodes, weights = _hermite_nodes(_check_nodes(n_nodes))
+    out = jnp.sum(jnp.asarray(weights) * f(mean + std * jnp.asarray(nodes)))
+    return _finite_result(out, "the expectation of f", mean=mean, std=std)
 
 
 def kl_by_quadrature(mean, log_var, n_nodes: int = 64):
     r"""The same KL as :func:`gaussian_kl`, as :math:`\sum_j \mathbb{E}_{q_j}[\log q_j(z) - \log N(z; 0, 1)]` by
     Gauss-Hermite quadrature per coordinate (an independent computation: no closed form used). Inputs ``(d,)``."""
-    mean, log_var = np.asarray(mean, np.float64), np.asarray(log_var, np.float64)
+    mean = _validate.array(mean, "mean", ndim=1, shape_text="(d,)")
+    log_var = _validate.array(log_var, "log_var", shape=mean.shape, shape_text="(d,), the shape of mean")
+    n_nodes = _check_nodes(n_nodes)
+    _validate.work(mean.size * 2e-3, "mean", f"of size {mean.size}", "one quadrature per coordinate")
+    _finite_result(np.exp(0.5 * log_var), "exp(log_var / 2), the standard deviation,", log_var=log_var)
+    if np.any(np.exp(0.5 * log_var) == 0):
+        raise ValueError(f"log_var down to {float(log_var.min()):.3g} gives a standard deviation that underflows to 0 in "
+                         "float64; the KL is then infinite")
     total = 0.0
     for m, lv in zip(mean.ravel(), log_var.ravel()):
         s = np.exp(0.5 * lv)
@@ -218,7 +293,7 @@ def kl_by_quadrature(mean, log_var, n_nodes: int = 64):
             return (-0.5 * ((z - m) / s) ** 2 - jnp.log(s)) - (-0.5 * z**2)
 
         total += float(gauss_hermite_expectation(log_ratio, m, s, n_nodes))
-    return total
+    return _finite_result(total, "the KL", mean=mean, log_var=log_var)
 
 
 def pathwise_gradient_samples(df: Callable, mean, std, eps):
@@ -233,9 +308,12 @@ def pathwise_gradient_samples(df: Callable, mean, std, eps):
     Returns:
       ``(n, 2)``: columns d/d mean, d/d std.
     """
-    eps = jnp.asarray(eps)
+    _validate.callable_(df, "df", "the derivative f'")
+    mean, std = _scalar(mean, "mean"), _scalar(std, "std", positive=True)
+    eps = jnp.asarray(_arg(eps, "eps", "standard normal draws", ndim=1))
     slope = df(mean + std * eps)
-    return jnp.stack([slope, slope * eps], axis=-1)
+    out = jnp.stack([slope, slope * eps], axis=-1)
+    return _finite_result(out, "the pathwise estimates", mean=mean, std=std, eps=eps)
 
 
 def score_function_samples(f: Callable, mean, std, eps, baseline=0.0):
@@ -250,9 +328,13 @@ def score_function_samples(f: Callable, mean, std, eps, baseline=0.0):
     Returns:
       ``(n, 2)``: columns d/d mean, d/d std.
     """
-    eps = jnp.asarray(eps)
+    _validate.callable_(f, "f", "the function whose expectation is differentiated")
+    mean, std = _scalar(mean, "mean"), _scalar(std, "std", positive=True)
+    baseline = _scalar(baseline, "baseline")
+    eps = jnp.asarray(_arg(eps, "eps", "standard normal draws", ndim=1))
     value = f(mean + std * eps) - baseline
-    return jnp.stack([value * eps / std, value * (eps**2 - 1.0) / std], axis=-1)
+    out = jnp.stack([value * eps / std, value * (eps**2 - 1.0) / std], axis=-1)
+    return _finite_result(out, "the score-function estimates", mean=mean, std=std, eps=eps, baseline=baseline)
 
 
 def gradient_estimator_variances(f: Callable, df: Callable, mean, std, n_nodes: int = 96, baseline=0.0) -> dict:
@@ -264,6 +346,12 @@ def gradient_estimator_variances(f: Callable, df: Callable, mean, std, n_nodes: 
       ``{"gradient": (2,), "pathwise_variance": (2,), "score_variance": (2,)}``, components (d/d mean, d/d std).
       Both estimators are unbiased, so their means are the same ``gradient``.
     """
+    _validate.callable_(f, "f", "the function whose expectation is differentiated")
+    _validate.callable_(df, "df", "the derivative f'")
+    mean, std = _scalar(mean, "mean"), _scalar(std, "std", positive=True)
+    baseline = _scalar(baseline, "baseline")
+    n_nodes = _check_nodes(n_nodes)
+
     def moments(sample_fn):
         first = [gauss_hermite_expectation(lambda e: sample_fn(e)[..., k], 0.0, 1.0, n_nodes) for k in range(2)]
         second = [gauss_hermite_expectation(lambda e: sample_fn(e)[..., k] ** 2, 0.0, 1.0, n_nodes) for k in range(2)]

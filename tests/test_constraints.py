@@ -292,7 +292,7 @@ def test_projected_dpg_is_stuck_in_a_wedge_and_the_fixes_reach_the_optimum():
         (lambda: C.project_reacher(np.array([np.nan, 0.0])), "finite"),
         (lambda: C.project_reacher(np.zeros(2), slab=float("nan")), "slab must be"),
         (lambda: C.project_reacher(np.zeros(2), slab=0.5, radius2=0.02), "does not cut the disk"),
-        (lambda: C.reacher_lmo(np.zeros((2, 5))), "did you pass x.T"),
+        (lambda: C.reacher_lmo(np.zeros((2, 5))), "did you pass g.T"),
         (lambda: C.project_box(np.zeros(2), 1.0, -1.0), "low <= high"),
         (lambda: C.project_ball(np.zeros(2), -1.0), "radius must be positive"),
         (lambda: C.penalty_solution(C.quadratic_bandit([1.0, 0.0]), float("nan")), "penalty must be"),

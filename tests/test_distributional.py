@@ -351,7 +351,7 @@ def test_bad_inputs_raise_one_line_value_errors():
     z = D.categorical_support(0.0, 1.0, 5)
     with pytest.raises(ValueError, match="v_min < v_max"):
         D.categorical_support(1.0, 0.0, 5)
-    with pytest.raises(ValueError, match="v_min < v_max"):
+    with pytest.raises(ValueError, match="v_min must be a finite number, got nan"):
         D.categorical_support(float("nan"), 1.0, 5)
     with pytest.raises(ValueError, match="n_atoms"):
         D.categorical_support(0.0, 1.0, 1)

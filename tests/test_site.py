@@ -35,6 +35,9 @@ ROOT = Path(__file__).resolve().parents[1]
 MASTERS = ROOT / "course" / "masters"
 NOTEBOOKS = ROOT / "notebooks"
 CHEAP = ["00-autodiff-and-gradient-checks.ipynb", "01-dpg-theorem.ipynb"]
+# One worker runs this file's tests (make test's --dist loadgroup): its fixtures build the site once, and the
+# other worker does other work meanwhile instead of waiting on the build's lock (32 s of the CI log's durations).
+pytestmark = pytest.mark.xdist_group("site")
 MATH_PAGE = "01-dpg-theorem.html"
 SCREENSHOTS = ROOT / "build" / "site-test"
 CHROMIUM = Path("/usr/bin/chromium")
@@ -223,8 +226,10 @@ def test_build_site_works_from_relative_paths(tmp_path, monkeypatch):
     # `make site` passes build/course: every path Sphinx reads from conf.py must still resolve
     (tmp_path / "b" / "course").mkdir(parents=True)
     nbformat.write(_fixture_notebook(), tmp_path / "b" / "course" / "98-site-fixture.ipynb")
+    (tmp_path / "b" / "student").mkdir()  # no student notebook in it: no download link
+    (tmp_path / "b" / "syllabus.md").write_text("A course without a syllabus table.\n")
     monkeypatch.chdir(tmp_path)
-    result = site.build_site("b/course", "b/course", syllabus="missing.md", student="nowhere")
+    result = site.build_site("b/course", "b/course", syllabus="b/syllabus.md", student="b/student")
     assert result.warnings == [], result.warnings
     assert (tmp_path / "b" / "course" / "_static" / "mathjax" / "tex-chtml.js").is_file()
     assert [p.name for p in result.pages] == [FIXTURE_PAGE] and result.pages[0].is_file()
@@ -237,6 +242,12 @@ def test_build_site_works_from_relative_paths(tmp_path, monkeypatch):
 def test_build_site_refuses_a_folder_without_executed_notebooks(tmp_path):
     with pytest.raises(ValueError, match="executed must hold executed notebooks.*make course"):
         site.build_site(tmp_path, tmp_path / "out")
+    # a folder or file given explicitly must exist: a typo would otherwise build a site without it
+    for kwargs, name in (({"syllabus": tmp_path / "missing.md"}, "syllabus"), ({"student": tmp_path / "nowhere"}, "student"),
+                         ({"masters": tmp_path / "nowhere"}, "masters")):
+        with pytest.raises(ValueError, match=f"{name} must be an existing (file|folder), but .* does not exist"):
+            site.build_site(tmp_path, tmp_path / "out", **kwargs)
+    assert not (tmp_path / "out").exists()
     shutil.copy(MASTERS / CHEAP[0], tmp_path / CHEAP[0])  # a master straight from git has no outputs
     with pytest.raises(ValueError, match="has no outputs; run `make course` first"):
         site.build_site(tmp_path, tmp_path / "out")

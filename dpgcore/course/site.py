@@ -39,6 +39,7 @@ from typing import NamedTuple
 
 import nbformat
 
+from dpgcore import _files, _validate
 from dpgcore.course import paths
 from dpgcore.course.syllabus import SyllabusRow, read_syllabus
 
@@ -93,6 +94,7 @@ def hints_to_dropdowns(markdown: str) -> str:
     untypeset; a sphinx-design dropdown is also a ``<details>`` element, but
     its body is parsed as Markdown, math included.
     """
+    _validate.string(markdown, "markdown", what="a Markdown cell's source")
 
     def dropdown(found: re.Match) -> str:
         title = " ".join(found.group("title").split()) or "Hint"
@@ -112,6 +114,7 @@ def escape_table_math(markdown: str) -> str:
     cell is fine there; MyST splits the row at that ``|`` first. Written ``\\|``,
     the table keeps the pipe in its cell and hands ``|`` to the math.
     """
+    _validate.string(markdown, "markdown", what="a Markdown cell's source")
     lines = markdown.split("\n")
     for index, line in enumerate(lines):
         if line.lstrip().startswith("|"):
@@ -121,7 +124,7 @@ def escape_table_math(markdown: str) -> str:
 
 def executed_notebooks(folder) -> list[Path]:
     """The executed ``NN-topic.ipynb`` files in ``folder``, in order."""
-    folder = Path(folder)
+    folder = _validate.existing_path(folder, "folder")
     return sorted(p for p in folder.glob("*.ipynb") if _NOTEBOOK_NAME.match(p.name))
 
 
@@ -298,8 +301,9 @@ def build_site(executed=None, out=None, syllabus=None, student=None, masters=Non
       executed: the folder of executed ``NN-topic.ipynb`` (default: the project's ``build/course``); for
         ``edition="student"``, the released notebooks (default: the project's ``notebooks/``), shown as they are.
       out: where the website goes (default: the same folder as ``executed``).
-      syllabus: the syllabus (default: the project's ``course/syllabus.md``; missing is allowed).
-      student: the student notebooks to link for download (default: the project's ``notebooks/``).
+      syllabus: the syllabus (default: the project's ``course/syllabus.md``, which may be missing; one given must exist).
+      student: the folder of student notebooks to link for download (default: the project's ``notebooks/``; one
+        given must exist).
       masters: if given, an executed notebook without a master of the same name in this folder
         (renamed, removed since) is left out of the site; ``dpg-course`` passes ``course/masters``.
       quiet: hide Sphinx's progress output (warnings are returned either way).
@@ -310,19 +314,28 @@ def build_site(executed=None, out=None, syllabus=None, student=None, masters=Non
       a :class:`SiteResult`; ``external`` lists anything a page would fetch from outside the site.
 
     Raises:
-      ValueError: no executed notebook in ``executed``, one that was never executed, or Sphinx failing.
+      ValueError: an argument of the wrong type, a given folder or file that does not exist, an ``out`` that cannot be
+      created, no executed notebook in ``executed``, one that was never executed, or Sphinx failing.
     """
     start = time.perf_counter()
-    if edition not in EDITIONS:
-        raise ValueError(f"edition must be one of {sorted(EDITIONS)}, got {edition!r}")
+    # every argument checked before any work (and before the executed folder is read)
+    _validate.choice(edition, "edition", sorted(EDITIONS))
+    _validate.boolean(quiet, "quiet")
+    executed = _validate.optional_path(executed, "executed")
+    out = _validate.creatable_dir(out, "out") if out is not None else None
+    syllabus = _validate.existing_path(syllabus, "syllabus", "file") if syllabus is not None else None
+    student = _validate.existing_path(student, "student") if student is not None else None
+    masters = _validate.existing_path(masters, "masters") if masters is not None else None
     if edition == "student" and executed is None:
         executed = paths.notebooks_dir()
-    executed = paths.build_dir(executed).resolve()  # absolute: conf.py's paths are read from another folder
-    out = Path(out).resolve() if out is not None else executed
-    notebooks = executed_notebooks(executed)
+    executed = paths.build_dir(executed, "executed").resolve()  # absolute: conf.py's paths are read from another folder
+    if executed.exists() and not executed.is_dir():
+        raise ValueError(f"executed must be a folder of executed notebooks, but {str(executed)!r} is a file")
+    out = out.resolve() if out is not None else executed
+    notebooks = executed_notebooks(executed) if executed.is_dir() else []
     root = paths.project_root()
-    if masters is not None and Path(masters).is_dir():
-        notebooks = [p for p in notebooks if (Path(masters) / p.name).is_file()]
+    if masters is not None:
+        notebooks = [p for p in notebooks if (masters / p.name).is_file()]
     if not notebooks:
         raise ValueError(
             f"executed must hold executed notebooks NN-topic.ipynb, found none in {executed}; "
@@ -331,12 +344,12 @@ def build_site(executed=None, out=None, syllabus=None, student=None, masters=Non
     syllabus = paths.syllabus_file(syllabus)
     if student is None and root is not None:
         student = root / "notebooks"
-    student = Path(student) if student is not None else None
     missing = [name for name in _SITE_PACKAGES if importlib.util.find_spec(name) is None]
     if missing:
         raise ValueError(f"the website needs the site group ({', '.join(missing)} missing): "
                          "pip install 'dpg-course[site]' (make installs it)")
     mathjax = mathjax_dir()
+    _files.writable_dir(out, "out")
 
     source = out.parent / f"{out.name}-src"
     source.mkdir(parents=True, exist_ok=True)
@@ -428,7 +441,7 @@ def external_loads(site) -> list[str]:
     are not loads and are not listed. Scripts that fetch at run time are
     caught by the browser test, not here.
     """
-    site = Path(site)
+    site = _validate.existing_path(site, "site")
     found = []
     for page in sorted(site.rglob("*.html")):
         parser = _Loads()

@@ -13,8 +13,9 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from dpgcore.distributional._validation import Array, _check_categorical
+from dpgcore.distributional._validation import Array, _check_categorical, _is_tracer
 
 __all__ = ["cramer_distance", "wasserstein1"]
 
@@ -58,9 +59,34 @@ def wasserstein1(atoms_p, probs_p, atoms_q, probs_q) -> Array:
 
 
 def _cdf_distance(name: str, atoms_p, probs_p, atoms_q, probs_q) -> Array:
-    atoms_p, probs_p = _check_categorical(atoms_p, probs_p, f"{name} (p)")
-    atoms_q, probs_q = _check_categorical(atoms_q, probs_q, f"{name} (q)")
+    atoms_p, probs_p = _check_categorical(atoms_p, probs_p, "atoms_p", "probs_p")
+    atoms_q, probs_q = _check_categorical(atoms_q, probs_q, "atoms_q", "probs_q")
+    if not _is_tracer(probs_p, probs_q):
+        lead_p = np.broadcast_shapes(atoms_p.shape[:-1], probs_p.shape[:-1])
+        lead_q = np.broadcast_shapes(atoms_q.shape[:-1], probs_q.shape[:-1])
+        try:
+            np.broadcast_shapes(lead_p, lead_q)
+        except ValueError:
+            raise ValueError(f"the leading axes of p (atoms_p, probs_p: {lead_p}) and q (atoms_q, probs_q: {lead_q}) "
+                             "do not broadcast") from None
+        _check_same_mass(np.asarray(probs_p), np.asarray(probs_q))
     return _cdf_integral(atoms_p, probs_p, atoms_q, probs_q, name)
+
+
+# the two total masses must agree to rounding: between measures of different mass the CDF gap never closes, and
+# neither integral is finite
+_MASS_RTOL = 1e-9
+
+
+def _check_same_mass(probs_p: np.ndarray, probs_q: np.ndarray) -> None:
+    mass_p, mass_q = probs_p.sum(-1), probs_q.sum(-1)
+    gap = np.abs(mass_p - mass_q)
+    scale = np.maximum(1.0, np.maximum(np.abs(mass_p), np.abs(mass_q)))
+    if np.any(gap > _MASS_RTOL * scale):
+        worst = np.unravel_index(int(np.argmax(gap / scale)), np.shape(gap)) if np.ndim(gap) else ()
+        mp, mq = np.broadcast_to(mass_p, np.shape(gap))[worst], np.broadcast_to(mass_q, np.shape(gap))[worst]
+        raise ValueError(f"probs_p and probs_q must have the same total mass (each a distribution sums to 1), got "
+                         f"{float(mp):.12g} and {float(mq):.12g}{' at ' + str(worst) if worst else ''}; normalise them")
 
 
 @functools.partial(jax.jit, static_argnums=4)

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import _validate, tabular
-from dpgcore.distributional._validation import Array, _check_support
+from dpgcore.distributional._validation import Array, _check_probs_entries, _check_support
 from dpgcore.distributional.projection import categorical_projection
 
 __all__ = ["nstep_value", "nstep_fixed_point", "behaviour_model", "nstep_categorical_targets"]
@@ -78,13 +78,7 @@ def _check_table(mdp, actions, name: str) -> Array:
 
 def _real_array(x, name: str) -> np.ndarray:
     """``x`` as a finite float64 array, or a ValueError naming ``name``."""
-    raw = np.asarray(x) if x is not None else None
-    if raw is None or not (np.issubdtype(raw.dtype, np.number) or raw.dtype == bool):
-        raise ValueError(f"{name} must be an array of real numbers, got {type(x).__name__}")
-    arr = raw.astype(np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite; it holds NaN or inf")
-    return arr
+    return _validate.array(x, name)
 
 
 def _evaluation(mdp, actions, name: str):
@@ -194,6 +188,8 @@ def nstep_categorical_targets(rewards, terminated, truncated, next_probs, suppor
                          f"{term.shape} and {trunc.shape}")
     if p.shape != (T, K):
         raise ValueError(f"next_probs must have shape (T, K) = ({T}, {K}), one distribution on the support per step, got {p.shape}")
+    _check_probs_entries(p, "next_probs")
+    _validate.work(T * min(n, T) * 1e-6, "T * n", f"{T} * {n}", "the n-step windows", "use a shorter stream or a smaller n")
     returns, discount, last = np.zeros(T), np.zeros(T), np.zeros(T, np.int64)
     for t in range(T):
         total, m = 0.0, 0

@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore import tabular
-from dpgcore.distributional._validation import Array, _check_support
+from dpgcore import _validate, tabular
+from dpgcore.distributional._validation import Array, _check_probs_entries, _check_support, _is_tracer
 from dpgcore.distributional.projection import _project
 
 __all__ = [
@@ -40,12 +40,24 @@ def closed_support_bounds(rewards, gamma) -> tuple[float, float]:
     .. math:: [v_{\min}, v_{\max}] = \Big[\min_s \frac{r(s)}{1 - \gamma},\ \max_s \frac{r(s)}{1 - \gamma}\Big]
 
     On a support that contains this interval no target atom :math:`r + \gamma z_k` is ever clipped.
+
+    Args:
+      rewards: the rewards ``r(s)`` (any shape, at least one, finite).
+      gamma: in [0, 1).
     """
-    r = np.asarray(rewards, dtype=np.float64)
-    gamma = float(gamma)
-    if not 0.0 <= gamma < 1.0:
-        raise ValueError(f"gamma must lie in [0, 1), got {gamma}")
-    return float(r.min() / (1 - gamma)), float(r.max() / (1 - gamma))
+    r = _validate.array(rewards, "rewards", what="the rewards r(s)")
+    if r.size == 0:
+        raise ValueError("rewards must hold at least one reward, got an empty array")
+    gamma = _check_gamma(gamma)
+    lo, hi = float(r.min() / (1 - gamma)), float(r.max() / (1 - gamma))
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        raise ValueError(f"rewards up to {float(np.max(np.abs(r))):.3g} in magnitude, divided by 1 - gamma = {1 - gamma:.3g}, "
+                         "overflow float64; rescale the rewards")
+    return lo, hi
+
+
+def _check_gamma(gamma) -> float:
+    return _validate.real(gamma, "gamma", low=0.0, high=1.0, high_open=True, what="discount")
 
 
 def distributional_bellman(mdp: tabular.FiniteMDP, actions, support, probs):
@@ -75,11 +87,16 @@ def _policy_P_r(mdp, actions):
 
 
 def _check_probs(mdp, probs, support):
-    shape = tuple(np.shape(probs))
     expected = (mdp.n_states, support.shape[0])
-    if shape != expected:
-        raise ValueError(f"probs must have shape (n_states, n_atoms) = {expected}, got {shape}")
-    return jnp.asarray(probs, dtype=jnp.float64)
+    p = _validate.array(probs, "probs", shape=expected, shape_text="(n_states, n_atoms)",
+                        what="a distribution on the support per state")
+    if not _is_tracer(p):
+        _check_probs_entries(p, "probs")
+    return jnp.asarray(p, dtype=jnp.float64)
+
+
+def _check_mdp(mdp) -> None:
+    _validate.instance(mdp, "mdp", tabular.FiniteMDP, "from tabular.random_mdp or tabular.FiniteMDP")
 
 
 def _projection_matrices(r: Array, gamma: float, support: Array) -> Array:
@@ -146,9 +163,17 @@ def categorical_action_value(mdp: tabular.FiniteMDP, actions, support, s: int, a
     The categorical return distribution of taking ``a`` in ``s`` and following ``actions`` after;
     differentiable in ``a`` (its mean is :math:`Q^\mu(s, a)` on a closed support).
     """
+    _check_mdp(mdp)
     support = _check_support(support)
+    s = _validate.integer(s, "s", 0, mdp.n_states - 1)
+    a = _validate.array(a, "a", shape=(mdp.action_dim,), shape_text="(action_dim,)", what="an action")
     eta = categorical_evaluation(mdp, actions, support)
-    return _categorical_action_value(mdp, eta, support, s, jnp.asarray(a, dtype=jnp.float64))
+    out = _categorical_action_value(mdp, eta, support, s, jnp.asarray(a, dtype=jnp.float64))
+    if not (_is_tracer(out) or np.all(np.isfinite(np.asarray(out)))):
+        raise ValueError(f"a = {np.asarray(a)} is too large: the reward or the transition at it is not finite in float64; "
+                         "keep the action moderate")
+    return out
+
 
 
 def _categorical_action_value(mdp, eta, support, s, a):
@@ -205,12 +230,12 @@ def variance_excess_bound(spacing, gamma) -> float:
     Raises:
       ValueError: unless ``spacing > 0`` and ``0 <= gamma < 1``.
     """
-    spacing, gamma = float(spacing), float(gamma)
-    if not (np.isfinite(spacing) and spacing > 0):
-        raise ValueError(f"spacing must be a positive atom spacing, got {spacing}")
-    if not 0.0 <= gamma < 1.0:
-        raise ValueError(f"gamma must lie in [0, 1), got {gamma}")
-    return spacing**2 / (4.0 * (1.0 - gamma**2))
+    spacing = _validate.real(spacing, "spacing", low=0.0, low_open=True, what="atom spacing")
+    gamma = _check_gamma(gamma)
+    bound = spacing**2 / (4.0 * (1.0 - gamma**2))
+    if not np.isfinite(bound):
+        raise ValueError(f"spacing = {spacing:g} squared overflows float64; rescale the support")
+    return bound
 
 
 def sample_returns(mdp: tabular.FiniteMDP, actions, state: int, n_episodes: int, seed, horizon: int | None = None) -> np.ndarray:
@@ -218,14 +243,28 @@ def sample_returns(mdp: tabular.FiniteMDP, actions, state: int, n_episodes: int,
 
     ``horizon`` defaults to the first :math:`H` with :math:`\gamma^H < 10^{-12}` (the tail is then below
     :math:`10^{-12} \max|r| / (1 - \gamma)`). ``seed``: an int or a numpy Generator.
+
+    Raises:
+      ValueError: a state outside ``[0, n_states)``, ``n_episodes`` or ``horizon`` below 1, a seed that is neither an
+      integer in [0, 2**63) nor a Generator, or a request priced above the work budget (``n_episodes * horizon``).
     """
-    ev = tabular.exact_evaluation(mdp, actions)
-    P, r = np.asarray(ev.P), np.asarray(ev.r)
-    if not (isinstance(state, (int, np.integer)) and 0 <= state < mdp.n_states):
-        raise ValueError(f"state must be an integer in [0, n_states) = [0, {mdp.n_states}), got {state!r}")
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    _check_mdp(mdp)
+    if isinstance(state, bool) or not isinstance(state, (int, np.integer)) or not 0 <= state < mdp.n_states:
+        raise ValueError(f"state must be an integer in [0, n_states) = [0, {mdp.n_states}), got {_validate.show(state)}")
+    n_episodes = _validate.count(n_episodes, "n_episodes", what="returns to draw")
+    if not isinstance(seed, np.random.Generator):
+        seed = _validate.seed(seed)
     if horizon is None:
         horizon = int(np.ceil(np.log(1e-12) / np.log(mdp.gamma))) if mdp.gamma > 0 else 1
+    else:
+        horizon = _validate.count(horizon, "horizon", what="steps per episode")
+    _validate.fits(n_episodes * mdp.n_states, "n_episodes", n_episodes, "one step's next-state draws")
+    steps = float(n_episodes) * horizon
+    _validate.work(horizon * 2e-5 + steps * mdp.n_states * 2e-8, "n_episodes * horizon", f"{n_episodes} * {horizon}",
+                   "the Monte Carlo returns", "use fewer episodes or a shorter horizon")
+    ev = tabular.exact_evaluation(mdp, actions)
+    P, r = np.asarray(ev.P), np.asarray(ev.r)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     cdf = np.cumsum(P, axis=1)
     s = np.full(n_episodes, state)
     G = np.zeros(n_episodes)

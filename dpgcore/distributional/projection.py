@@ -16,7 +16,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore.distributional._validation import Array, _check_categorical, _check_support
+from dpgcore import _validate
+from dpgcore.distributional._validation import (
+    Array,
+    _check_categorical,
+    _check_probs_entries,
+    _check_support,
+    _is_tracer,
+)
 
 __all__ = ["categorical_support", "categorical_projection", "categorical_mean"]
 
@@ -30,11 +37,17 @@ def categorical_support(v_min, v_max, n_atoms: int) -> Array:
     Raises:
       ValueError: if ``v_min >= v_max``, either is not finite, or ``n_atoms < 2``.
     """
-    v_min, v_max = float(v_min), float(v_max)
-    if not (np.isfinite(v_min) and np.isfinite(v_max) and v_max > v_min):
-        raise ValueError(f"the support needs finite v_min < v_max, got v_min = {v_min}, v_max = {v_max}")
-    if not (isinstance(n_atoms, (int, np.integer)) and n_atoms >= 2):
+    v_min = _validate.real(v_min, "v_min")
+    v_max = _validate.real(v_max, "v_max")
+    if not v_max > v_min:
+        raise ValueError(f"the support needs v_min < v_max, got v_min = {v_min}, v_max = {v_max}; swap them?")
+    if isinstance(n_atoms, float):  # an integral float (51.0) is a typo for an int, not a number of atoms
         raise ValueError(f"n_atoms must be an integer >= 2, got {n_atoms!r}")
+    n_atoms = _validate.count(n_atoms, "n_atoms", 2, what="atoms of the support")
+    _validate.fits(n_atoms, "n_atoms", n_atoms, "the support")
+    if not np.all(np.diff(v_min + (v_max - v_min) / (n_atoms - 1) * np.arange(min(n_atoms, 3))) > 0):
+        raise ValueError(f"n_atoms={n_atoms} atoms between v_min = {v_min} and v_max = {v_max} are closer than float64 "
+                         "can tell apart; use fewer atoms or a wider support")
     return v_min + (v_max - v_min) / (n_atoms - 1) * jnp.arange(n_atoms, dtype=jnp.float64)
 
 
@@ -64,7 +77,7 @@ def categorical_projection(atoms, probs, support) -> Array:
       Rowland et al. (2018), An Analysis of Categorical Distributional RL, section 3 and Proposition 1.
     """
     support = _check_support(support)
-    atoms, probs = _check_categorical(atoms, probs, "categorical_projection")
+    atoms, probs = _check_categorical(atoms, probs, "atoms", "probs")
     return _project_jit(atoms, probs, support)
 
 
@@ -82,5 +95,21 @@ _project_jit = jax.jit(_project)  # one compiled call per shape instead of an ea
 
 
 def categorical_mean(support, probs) -> Array:
-    r""":math:`\sum_k z_k p_k`, over the last axis of ``probs`` (``(..., K)`` -> ``(...)``)."""
-    return jnp.asarray(probs) @ jnp.asarray(support)
+    r""":math:`\sum_k z_k p_k`, over the last axis of ``probs`` (``(..., K)`` -> ``(...)``).
+
+    Raises:
+      ValueError: ``support`` not a finite ``(K,)`` array, ``probs`` not finite, negative, or without a last axis of ``K``.
+    """
+    if _is_tracer(support, probs):
+        return jnp.asarray(probs) @ jnp.asarray(support)
+    z = _validate.array(support, "support", ndim=1, shape_text="(n_atoms,)", what="the atoms")
+    p = _validate.array(probs, "probs", what="probabilities on the support")
+    if p.ndim == 0 or p.shape[-1] != z.shape[0]:
+        raise ValueError(f"probs must have shape (..., n_atoms) = (..., {z.shape[0]}), one probability per atom of the "
+                         f"support, got {p.shape}")
+    _check_probs_entries(p, "probs")
+    mean = p @ z
+    if not np.all(np.isfinite(mean)):
+        raise ValueError(f"the mean of probs on support overflows float64 (|atoms| up to {np.max(np.abs(z)):.3g}); "
+                         "rescale the support")
+    return jnp.asarray(mean)

@@ -33,7 +33,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dpgcore import _float64  # noqa: F401  (float64 theory: see dpgcore/_float64.py)
+from dpgcore import (
+    _float64,  # noqa: F401  (float64 theory: see dpgcore/_float64.py)
+    _validate,
+)
+from dpgcore.constraints._validation import (
+    _check_bound,
+    _check_entries,
+    _check_one_point,
+    _check_points,
+    _check_rate,
+    _check_reacher_set,
+    _check_steps,
+)
 
 Array = jax.Array
 
@@ -52,39 +64,7 @@ _TINY = 1e-300
 REGIONS = ("interior", "slab face", "arc", "corner wedge")
 
 
-# ---------------------------------------------------------------- validation
-
-
-def _check_points(x, name: str) -> Array:
-    if isinstance(x, jax.core.Tracer):
-        if x.shape[-1:] != (2,):
-            raise ValueError(f"{name} must have shape (2,) or (B, 2), got {x.shape}")
-        return x
-    keep32 = getattr(x, "dtype", None) == np.float32  # float32 in (the rl actor), float32 out
-    arr = np.asarray(x, dtype=np.float32 if keep32 else np.float64)
-    if arr.ndim not in (1, 2) or arr.shape[-1] != 2:
-        fix = "; did you pass x.T?" if arr.ndim == 2 and arr.shape[0] == 2 else ""
-        raise ValueError(f"{name} must have shape (2,) or (B, 2), got {arr.shape}{fix}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite; it holds {int(np.sum(~np.isfinite(arr)))} NaN or inf entries")
-    return jnp.asarray(arr)
-
-
-def _check_reacher_set(slab, radius2) -> tuple[float, float]:
-    slab, radius2 = float(slab), float(radius2)
-    if not (np.isfinite(slab) and slab > 0):
-        raise ValueError(f"slab must be a positive half-width (|x1 + x2| <= slab), got {slab}")
-    if not (np.isfinite(radius2) and radius2 > 0):
-        raise ValueError(f"radius2 must be a positive squared radius (x1^2 + x2^2 <= radius2), got {radius2}")
-    if not slab * slab < 2.0 * radius2:
-        raise ValueError(
-            f"the slab |x1 + x2| <= {slab} does not cut the disk of radius^2 {radius2} (needs slab^2 < 2 radius2); "
-            "the set is then the disk: use project_ball(x, sqrt(radius2))"
-        )
-    return slab, radius2
-
-
-# ---------------------------------------------------------------- simple sets
+# ---------------------------------------------------------------- simple sets (the argument checks: _validation.py)
 
 
 def project_box(x, low, high) -> Array:
@@ -95,12 +75,14 @@ def project_box(x, low, high) -> Array:
       low, high: broadcastable to ``x``, ``low <= high``.
 
     Raises:
-      ValueError: if some ``low > high`` or a bound is NaN.
+      ValueError: if some ``low > high``, a bound is NaN or does not broadcast to ``x``, or ``x`` is not finite.
+      An infinite bound is allowed (a half-open box).
     """
-    low_np, high_np = np.asarray(low, np.float64), np.asarray(high, np.float64)
-    if np.any(np.isnan(low_np)) or np.any(np.isnan(high_np)) or np.any(low_np > high_np):
-        raise ValueError(f"project_box needs low <= high (no NaN), got low {low_np} and high {high_np}; swap them?")
-    return jnp.clip(jnp.asarray(x, jnp.float64), low_np, high_np)
+    x_np = _check_entries(x, "x")
+    low_np, high_np = _check_bound(low, "low", x_np.shape), _check_bound(high, "high", x_np.shape)
+    if np.any(low_np > high_np):
+        raise ValueError(f"project_box needs low <= high, got low {low_np} and high {high_np}; swap them?")
+    return jnp.clip(jnp.asarray(x_np), low_np, high_np)
 
 
 def project_ball(x, radius) -> Array:
@@ -112,10 +94,8 @@ def project_ball(x, radius) -> Array:
       x: ``(..., m)``.
       radius: ``rho > 0`` (the radius, not its square).
     """
-    radius = float(radius)
-    if not (np.isfinite(radius) and radius > 0):
-        raise ValueError(f"radius must be positive and finite, got {radius}")
-    x = jnp.asarray(x, jnp.float64)
+    radius = _validate.real(radius, "radius", low=0.0, low_open=True, fix="pass the radius rho, not its square")
+    x = jnp.asarray(_check_entries(x, "x"))
     sq = jnp.sum(x * x, axis=-1, keepdims=True)
     norm = jnp.sqrt(jnp.maximum(sq, _TINY))  # safe at 0: the where below takes x there, and its gradient stays finite
     return jnp.where(sq <= radius * radius, x, x * (radius / norm))
@@ -123,10 +103,11 @@ def project_ball(x, radius) -> Array:
 
 def project_slab(x, slab: float = 0.1) -> Array:
     r"""Projection onto the slab :math:`\{|x_1 + x_2| \le s\}` (along :math:`n = (1, 1)/\sqrt2`)."""
-    slab = float(slab)
-    if not (np.isfinite(slab) and slab > 0):
-        raise ValueError(f"slab must be a positive half-width, got {slab}")
-    x = jnp.asarray(x, jnp.float64)
+    slab = _validate.real(slab, "slab", low=0.0, low_open=True, what="half-width, |x1 + x2| <= slab")
+    x = _check_entries(x, "x")
+    if x.shape[-1] != 2:
+        raise ValueError(f"x must have shape (..., 2), got {x.shape}")
+    x = jnp.asarray(x)
     u = x[..., 0] + x[..., 1]
     shift = (u - jnp.clip(u, -slab, slab)) / 2.0
     return x - shift[..., None]
@@ -162,7 +143,8 @@ def _corners_np(slab, radius2) -> np.ndarray:
 
 def reacher_violation(x, slab: float = 0.1, radius2: float = 0.02) -> Array:
     r"""Largest constraint violation, :math:`\max(|x_1 + x_2| - s,\; |x|^2 - r^2, 0)`; ``(...)``."""
-    x = jnp.asarray(x, jnp.float64)
+    slab, radius2 = _check_reacher_set(slab, radius2)
+    x = _check_points(x, "x")
     return jnp.maximum(jnp.maximum(jnp.abs(x[..., 0] + x[..., 1]) - slab, jnp.sum(x * x, -1) - radius2), 0.0)
 
 
@@ -228,14 +210,17 @@ def _project_reacher(x: Array, slab, radius2) -> Array:
 
 def project_reacher_numpy(x: np.ndarray, slab: float = 0.1, radius2: float = 0.02) -> np.ndarray:
     """:func:`project_reacher` in numpy for one point ``(2,)``: the same candidates, for an environment wrapper
-    that projects every action on the host without a jax dispatch per step. No validation (the caller's job)."""
-    x = np.asarray(x, np.float64)
+    that projects every action on the host without a jax dispatch per step (its checks cost microseconds)."""
+    slab, radius2 = _check_reacher_set(slab, radius2)
+    x = _check_entries(x, "x")
+    if x.shape != (2,):
+        raise ValueError(f"x must be one point of shape (2,), got {x.shape}; for a batch use project_reacher")
     u = x[0] + x[1]
     if abs(u) <= slab and x @ x <= radius2:
         return x.copy()
-    norm = np.sqrt(x @ x)
+    norm = np.sqrt(x @ x)  # > 0: the origin is feasible
     cands = np.concatenate([np.stack([np.sqrt(radius2) * x / norm, x - (u - slab) / 2.0, x - (u + slab) / 2.0]),
-                            _corners_np(float(slab), float(radius2))])
+                            _corners_np(slab, radius2)])
     ulp = _SLACK_ULPS * np.finfo(np.float64).eps
     ok = (np.abs(cands.sum(1)) <= slab + ulp * (slab + np.sum(np.abs(x)))) & (np.sum(cands * cands, 1) <= radius2 + ulp * (radius2 + x @ x))
     dist = np.where(ok, np.sum((cands - x) ** 2, 1), np.inf)
@@ -306,6 +291,7 @@ def projection_jacobian(project: Callable, x) -> Array:
     ``project`` maps one point ``(2,)`` to ``(2,)`` (for example
     ``lambda v: project_reacher(v)``).
     """
+    _validate.callable_(project, "project", "mapping one point (2,) to (2,)")
     x = _check_points(x, "x")
     jac = jax.jacfwd(project)
     return jac(x) if x.ndim == 1 else jax.vmap(jac)(x)
@@ -327,14 +313,16 @@ def zero_gradient_fraction(project: Callable, raw_actions, dqda=None) -> float:
     Returns:
       a float in [0, 1].
     """
+    _validate.callable_(project, "project", "mapping one point (2,) to (2,)")
     raw = _check_points(raw_actions, "raw_actions")
+    if dqda is not None:
+        dqda = _check_points(dqda, "dqda")
     if raw.ndim != 2:
         raise ValueError(f"raw_actions must be a batch (B, 2), got shape {raw.shape}; add a leading axis with x[None]")
     jac = projection_jacobian(project, raw)  # (B, 2, 2)
     if dqda is None:
         zero = jnp.all(jac == 0, axis=(1, 2))
     else:
-        dqda = _check_points(dqda, "dqda")
         if dqda.shape != raw.shape:
             raise ValueError(f"dqda must have the shape of raw_actions {raw.shape}, got {dqda.shape}")
         zero = jnp.all(jnp.einsum("bij,bi->bj", jac, dqda) == 0, axis=1)
@@ -368,10 +356,12 @@ class QuadraticBandit(NamedTuple):
 def quadratic_bandit(a_star, slab: float = 0.1, radius2: float = 0.02) -> QuadraticBandit:
     """The bandit of :class:`QuadraticBandit` for ``a_star (2,)`` on the Reacher set."""
     slab, radius2 = _check_reacher_set(slab, radius2)
-    a_star = _check_points(a_star, "a_star")
-    if a_star.ndim != 1:
-        raise ValueError(f"a_star must be one point (2,), got {a_star.shape}")
+    a_star = _check_one_point(a_star, "a_star")
     return QuadraticBandit(a_star, _project_reacher(a_star, slab, radius2), slab, radius2)
+
+
+def _check_bandit(bandit) -> QuadraticBandit:
+    return _validate.instance(bandit, "bandit", QuadraticBandit, "from constraints.quadratic_bandit(a_star)")
 
 
 def projected_dpg_ascent(bandit: QuadraticBandit, raw0, learning_rate: float, n_steps: int) -> Array:
@@ -382,7 +372,10 @@ def projected_dpg_ascent(bandit: QuadraticBandit, raw0, learning_rate: float, n_
     Returns:
       ``(n_steps + 1, 2)``, the raw outputs; project them for the actions.
     """
-    s, r2 = bandit.slab, bandit.radius2
+    s, r2 = _check_bandit(bandit).slab, bandit.radius2
+    raw0 = _check_one_point(raw0, "raw0")
+    learning_rate = _check_rate(learning_rate)
+    n_steps = _check_steps(n_steps)
 
     def step(raw, _):
         act, pullback = jax.vjp(lambda v: _project_one(v, s, r2), raw)
@@ -390,7 +383,6 @@ def projected_dpg_ascent(bandit: QuadraticBandit, raw0, learning_rate: float, n_
         new = raw + learning_rate * g
         return new, new
 
-    raw0 = _check_points(raw0, "raw0")
     _, path = jax.lax.scan(step, raw0, None, length=n_steps)
     return jnp.concatenate([raw0[None], path])
 
@@ -406,7 +398,11 @@ def projected_search_mimic(bandit: QuadraticBandit, raw0, eta: float, learning_r
     Returns:
       ``(n_steps + 1, 2)``, the raw outputs.
     """
-    s, r2 = bandit.slab, bandit.radius2
+    s, r2 = _check_bandit(bandit).slab, bandit.radius2
+    raw0 = _check_one_point(raw0, "raw0")
+    eta = _validate.real(eta, "eta", low=0.0, low_open=True, what="search step size")
+    learning_rate = _check_rate(learning_rate)
+    n_steps = _check_steps(n_steps)
 
     def step(raw, _):
         act = _project_one(raw, s, r2)
@@ -414,7 +410,6 @@ def projected_search_mimic(bandit: QuadraticBandit, raw0, eta: float, learning_r
         new = raw - learning_rate * 2.0 * (raw - target)
         return new, new
 
-    raw0 = _check_points(raw0, "raw0")
     _, path = jax.lax.scan(step, raw0, None, length=n_steps)
     return jnp.concatenate([raw0[None], path])
 
@@ -429,7 +424,9 @@ def frank_wolfe(bandit: QuadraticBandit, a0, n_steps: int) -> Array:
     Returns:
       ``(n_steps + 1, 2)``, the iterates (``a0`` must be feasible).
     """
-    a0 = _check_points(a0, "a0")
+    _check_bandit(bandit)
+    a0 = _check_one_point(a0, "a0")
+    n_steps = _check_steps(n_steps)
     if float(reacher_violation(a0, bandit.slab, bandit.radius2)) > 1e-12:
         raise ValueError(f"a0 must be feasible (Frank-Wolfe stays in C), got {np.asarray(a0)}; start from project_reacher(a0)")
     s, r2 = bandit.slab, bandit.radius2
@@ -452,8 +449,7 @@ def penalty_solution(bandit: QuadraticBandit, penalty: float) -> Array:
     .. math::  a_\lambda = p + \frac{a^\star - p}{1 + \lambda}, \qquad
                \mathrm{dist}(a_\lambda, C) = \frac{|a^\star - p|}{1 + \lambda} = O(1/\lambda).
     """
-    penalty = float(penalty)
-    if not (np.isfinite(penalty) and penalty >= 0):
-        raise ValueError(f"penalty must be a finite lambda >= 0, got {penalty}")
+    _check_bandit(bandit)
+    penalty = _validate.real(penalty, "penalty", low=0.0, what="weight lambda")
     p = bandit.optimum
     return p + (bandit.a_star - p) / (1.0 + penalty)
