@@ -129,7 +129,7 @@ def throughput(seed: int = 0, steps: int = 12_000) -> dict:
     import numpy as np
 
     from dpgcore import rl
-    from dpgcore.rl import loop
+    from dpgcore.rl import _exploration, loop
 
     agent = rl.td3_config()
     config = rl.TrainConfig(total_steps=steps, eval_every=steps, eval_episodes=1, progress=False)
@@ -143,7 +143,7 @@ def throughput(seed: int = 0, steps: int = 12_000) -> dict:
     actor = jax.device_get(full.state.actor)
     scale, offset = np.ones(1, np.float32) * 3, np.zeros(1, np.float32)
     rng = np.random.default_rng(seed)
-    explore = loop._Exploration("gaussian", 0.1, 1, rng, jax.random.key(0))
+    explore = _exploration.Exploration("gaussian", 0.1, 1, rng, jax.random.key(0))
     obs, _ = env.reset(seed=seed)
     t0 = time.perf_counter()
     for _ in range(steps):

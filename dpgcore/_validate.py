@@ -117,6 +117,20 @@ def count(value, name: str, minimum: int = 1, what: str = "") -> int:
         raise
 
 
+def sizes(value, name: str, minimum: int = 1, what: str = "") -> tuple:
+    """A shape: an integer or a non-empty sequence of integers, each >= ``minimum``, as a tuple (``4`` -> ``(4,)``)."""
+    if isinstance(value, (numbers.Integral,)) and not isinstance(value, bool) or _is_array(value) and _ndim(value) == 0:
+        return (count(value, name, minimum),)
+    if isinstance(value, (str, bytes, dict, set)) or not hasattr(value, "__len__") or len(value) == 0:
+        raise ValueError(f"{name} must be a shape, a tuple of integers >= {minimum}{' (' + what + ')' if what else ''}, "
+                         f"for example (4,), got {_show(value)}")
+    try:
+        return tuple(integer(v, name, minimum) for v in value)
+    except ValueError:
+        raise ValueError(f"{name} must be a shape, a tuple of integers >= {minimum}{' (' + what + ')' if what else ''}, "
+                         f"got {_show(value)}") from None
+
+
 def probability(value, name: str, *, low_open: bool = False, high_open: bool = False, what: str = "", fix: str = ""):
     """A number in [0, 1] (ends open on request): a probability, a discount, a mixing weight."""
     return real(value, name, low=0.0, high=1.0, low_open=low_open, high_open=high_open, what=what, fix=fix)
@@ -196,6 +210,28 @@ def path(value, name: str) -> Path:
 def optional_path(value, name: str) -> Path | None:
     """None, or :func:`path`."""
     return None if value is None else path(value, name)
+
+
+def existing_path(value, name: str, kind: str = "folder") -> Path:
+    """:func:`path` to something that exists and is a ``kind`` (``"folder"`` or ``"file"``)."""
+    found = path(value, name)
+    if not (found.is_dir() if kind == "folder" else found.is_file()):
+        state = "does not exist" if not found.exists() else f"is a {'file' if kind == 'folder' else 'folder'}"
+        raise ValueError(f"{name} must be an existing {kind}, but {str(found)!r} {state}")
+    return found
+
+
+def creatable_dir(value, name: str) -> Path:
+    """:func:`path` to a folder that exists or could be created, checked without creating anything."""
+    found = path(value, name)
+    if found.exists() and not found.is_dir():
+        raise ValueError(f"{name} must be a folder, but {str(found)!r} is a file; choose another path")
+    base = found.resolve()
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        raise ValueError(f"{name} {str(found)!r} cannot be created ({str(base)!r} is a file, not a folder); choose another path")
+    return found
 
 
 def array(value, name: str, *, shape=None, ndim=None, finite: bool = True, shape_text: str = "", what: str = "",

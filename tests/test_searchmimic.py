@@ -212,7 +212,7 @@ def test_rl_mimic_gradient_is_minus_two_eta_times_the_ddpg_gradient_in_float32()
     from dpgcore.rl import agent
     from dpgcore.rl import networks as nets
 
-    config = agent.ddpg_config(actor_update="mimic", mimic_eta=0.3)
+    config = agent.ddpg_config(actor_update=agent.ActorUpdate("mimic", eta=0.3))
     state = agent.agent_init(jax.random.key(0), 5, 2, [-1.0, -2.0], [1.0, 2.0], config)
     obs = jnp.asarray(np.random.default_rng(0).normal(size=(128, 5)).astype(np.float32))
     actor_fn = lambda p, o: nets.actor_apply(p, o, state.action_scale, state.action_offset)
@@ -235,8 +235,8 @@ def test_one_mimic_step_with_adam_is_ddpg_with_epsilon_over_two_eta(eta):
     batches = _rl_batches(1, 100, 64, 4, 2)
     finals = {}
     configs = {
-        "ddpg": agent.ddpg_config(actor_eps=1e-8 / (2 * eta)),
-        "mimic": agent.ddpg_config(actor_update="mimic", mimic_eta=eta),
+        "ddpg": agent.ddpg_config(actor_update=agent.ActorUpdate(adam_eps=1e-8 / (2 * eta))),
+        "mimic": agent.ddpg_config(actor_update=agent.ActorUpdate("mimic", eta=eta)),
         "ddpg, unmatched eps": agent.ddpg_config(),
     }
     for name, cfg in configs.items():
@@ -257,9 +257,9 @@ def test_more_mimic_steps_and_the_projection_layer_change_the_update():
 
     batches = _rl_batches(2, 20, 64, 4, 2)
     out = {}
-    for name, cfg in {"dpg": agent.ddpg_config(), "mimic5": agent.ddpg_config(actor_update="mimic", mimic_steps=5),
+    for name, cfg in {"dpg": agent.ddpg_config(), "mimic5": agent.ddpg_config(actor_update=agent.ActorUpdate("mimic", steps=5)),
                       "dpg reacher": agent.ddpg_config(action_set="reacher"),
-                      "mimic reacher": agent.ddpg_config(actor_update="mimic", action_set="reacher")}.items():
+                      "mimic reacher": agent.ddpg_config(actor_update=agent.ActorUpdate("mimic"), action_set="reacher")}.items():
         state = agent.agent_init(jax.random.key(5), 4, 2, [-1.0, -1.0], [1.0, 1.0], cfg)
         new, metrics = agent.update_many(state, batches, jax.random.key(6), cfg)
         assert all(np.asarray(x).dtype == np.float32 for x in jax.tree_util.tree_leaves(new.actor))
@@ -271,8 +271,21 @@ def test_more_mimic_steps_and_the_projection_layer_change_the_update():
     obs = np.random.default_rng(0).normal(size=(500, 4)).astype(np.float32)
     frac = mimic.zero_gradient_fraction(state, obs)
     assert 0.0 <= frac <= 1.0
-    with pytest.raises(ValueError, match="actor_update must be one of"):
-        agent.ddpg_config(actor_update="search")
+    with pytest.raises(ValueError, match="ActorUpdate kind must be one of 'dpg', 'mimic', 'fw', got str 'search'"):
+        agent.ActorUpdate("search")
+    with pytest.raises(ValueError, match=r"actor_update must be an rl.ActorUpdate.*write actor_update=rl.ActorUpdate\('mimic'\)"):
+        agent.ddpg_config(actor_update="mimic")
+    # a field the kind does not read would change nothing: refused, with the kinds that read it
+    with pytest.raises(ValueError, match=r"ActorUpdate kind 'dpg' does not use steps=5.*'mimic' reads eta, steps"):
+        agent.ActorUpdate("dpg", steps=5)
+    with pytest.raises(ValueError, match="ActorUpdate kind 'mimic' does not use alpha=0.2"):
+        agent.ActorUpdate("mimic", alpha=0.2)
+    with pytest.raises(ValueError, match="ActorUpdate steps must be an integer between 1 and 1000, got 0"):
+        agent.ActorUpdate("mimic", steps=0)
+    with pytest.raises(ValueError, match="ActorUpdate eta must be a positive search step size, got -0.1"):
+        agent.ActorUpdate("mimic", eta=-0.1)
+    # hashable and equal by value: the config is a static argument of the jitted update
+    assert hash(agent.ActorUpdate("mimic", eta=0.3)) == hash(agent.ActorUpdate("mimic", eta=0.3))
 
 
 def test_frank_wolfe_targets_are_the_feasible_convex_step_towards_the_lmo_and_the_actor_regresses_onto_them():
@@ -281,7 +294,7 @@ def test_frank_wolfe_targets_are_the_feasible_convex_step_towards_the_lmo_and_th
     from dpgcore.rl import agent, mimic
     from dpgcore.rl import networks as nets
 
-    config = agent.ddpg_config(actor_update="fw", action_set="reacher", fw_alpha=0.05)
+    config = agent.ddpg_config(actor_update=agent.ActorUpdate("fw", alpha=0.05), action_set="reacher")
     state = agent.agent_init(jax.random.key(7), 4, 2, [-1.0, -1.0], [1.0, 1.0], config)
     obs = jnp.asarray(np.random.default_rng(7).normal(size=(256, 4)).astype(np.float32))
     targets = mimic.frank_wolfe_targets(state, obs, 0.05)
@@ -297,7 +310,7 @@ def test_frank_wolfe_targets_are_the_feasible_convex_step_towards_the_lmo_and_th
     new, metrics = agent.update_many(state, _rl_batches(3, 5, 64, 4, 2), jax.random.key(8), config)
     assert np.all(np.isfinite(np.asarray(metrics["actor_loss"])))
     assert np.max(np.abs(_flat(new.actor) - _flat(state.actor))) > 0
-    with pytest.raises(ValueError, match="actor_update 'fw' needs action_set 'reacher'"):
-        agent.ddpg_config(actor_update="fw")
-    with pytest.raises(ValueError, match="0 < fw_alpha <= 1"):
-        agent.ddpg_config(actor_update="fw", action_set="reacher", fw_alpha=0.0)
+    with pytest.raises(ValueError, match="actor_update kind 'fw' needs action_set 'reacher'"):
+        agent.ddpg_config(actor_update=agent.ActorUpdate("fw"))
+    with pytest.raises(ValueError, match=r"ActorUpdate alpha must lie in \(0, 1\], got 0.0"):
+        agent.ActorUpdate("fw", alpha=0.0)

@@ -1,5 +1,6 @@
 """The student-code switch of notebooks 06, 07 and 10: the student's functions train the agent in place of the library's."""
 
+import dataclasses
 import json
 import pickle
 
@@ -82,7 +83,7 @@ def _leaves_equal(a, b) -> bool:
 
 
 def _fw_updates(config, seed=3):
-    base = rl.ddpg_config(batch_size=16, actor_update="fw", action_set="reacher")
+    base = rl.ddpg_config(batch_size=16, actor_update=rl.ActorUpdate("fw"), action_set="reacher")
     state = agent_lib.agent_init(jax.random.key(seed), 4, 2, [-1.0, -1.0], [1.0, 1.0], base)
     batches = _batches(np.random.default_rng(seed), 5, 4, 2)
     return agent_lib.update_many(state, batches, jax.random.key(seed + 1), config(base))[0]
@@ -121,7 +122,7 @@ def test_with_student_code_rejects_unknown_names_and_non_functions():
     (rl.ddpg_config(), "clipped_double_q_target"),
     (rl.ddpg_config(), "smoothed_target_action"),  # target_noise 0
     (rl.ddpg_config(action_set="reacher"), "actor_loss"),  # the projected loss runs
-    (rl.ddpg_config(actor_update="mimic"), "actor_loss"),
+    (rl.ddpg_config(actor_update=rl.ActorUpdate("mimic")), "actor_loss"),
     (rl.ddpg_config(), "lmo"),  # only Frank-Wolfe takes the linear step
 ])
 def test_a_piece_the_config_does_not_call_is_refused_with_its_name(config, name):
@@ -143,6 +144,7 @@ def test_the_record_names_the_code_that_trained():
     assert record["code"]["td_target"] == f"{__name__}.td_target"
     assert record["code"]["polyak_update"] == "dpgcore.rl.agent.polyak_update"
     assert record["action_set"] == "box" and record["hidden"] == (64, 64)
+    assert record["actor_update"] == dataclasses.asdict(rl.ActorUpdate())  # the record inside the config, by its fields
     json.dumps(record)  # JSON-ready
 
 
@@ -174,4 +176,4 @@ def _if_lmo(g, slab, radius2):  # jax.numpy, but the choice by a Python if
 ])
 def test_an_lmo_the_agent_cannot_call_is_refused_once_with_the_reason(lmo, match):
     with pytest.raises(ValueError, match=match):
-        rl.with_student_code(rl.ddpg_config(actor_update="fw", action_set="reacher"), lmo=lmo)
+        rl.with_student_code(rl.ddpg_config(actor_update=rl.ActorUpdate("fw"), action_set="reacher"), lmo=lmo)

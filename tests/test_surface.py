@@ -36,11 +36,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "dpgcore"
 CASE_SECONDS = 2.0  # a refusal takes milliseconds; a case still running after this is a hang
-# The checks draw their inputs and compute their reference (jax compiles it) before they look at the student's
-# function: on a fresh machine, with the compile cache empty and the suite's other worker busy, a check's refusal
-# took over 2 s in CI (lyapunov_fixed_point, offpolicy_dpg). Until the checks validate at their door first
-# (issue 30's pending list), a check case has this long.
-CHECK_CASE_SECONDS = 20.0  # under STALL_SECONDS, so the worker is not taken for stuck
 WORKERS = 2  # worker processes at once (the machine has 2 cores)
 MEMORY_HEADROOM = 4 * 2**30  # address space a worker may map beyond what it holds after its imports
 STALL_SECONDS = 30.0  # a worker silent this long (a case stuck in C code) is killed and replaced
@@ -53,6 +48,11 @@ OUTSIDE_REASON = "pending: outside this walker's author's files (site, throughpu
 
 # Inputs accepted on purpose: "qualified name:parameter:label" (fnmatch patterns) -> the reason.
 DELIBERATE = {
+    "dpgcore.rl.learner.Bound:config:*": "any value: Bound is functools.partial on the last argument, and what its "
+                                         "function takes there is that function's door",
+    "dpgcore.rl.loop.TrainConfig:eval_every:huge": "a limit, not work: past total_steps the run is evaluated once, at its end",
+    "dpgcore.rl.loop.TrainConfig:warmup_steps:huge": "a limit, not work: past total_steps the run acts at random throughout "
+                                                      "(its cost is total_steps's, priced by the buffer)",
     "dpgcore.overestimation.expected_max:n:huge": "E max of n normals is one integral whose cost does not grow with n",
     "dpgcore.overestimation.estimator_biases:n_actions:huge": "two integrals (expected_max), cost independent of n",
     "dpgcore.overestimation.predicted_toy_biases:n_actions:huge": "two integrals (expected_max), cost independent of n",
@@ -61,11 +61,28 @@ DELIBERATE = {
     "dpgcore.settings.scaled:minimum:huge": "a maximum of two numbers, nothing is allocated",
     "dpgcore.overestimation.noisy_q_iteration:n_samples:huge": "only sets the noise reward_std / sqrt(N); nothing grows with N",
     "dpgcore.tabular.offpolicy.behaviour_visitation:n_points:huge": "the quadrature's size, unused (not priced) when behaviour_sigma is None",
+    "dpgcore.checks._base.compare:expected:shape": "the reference sets the shape: an answer of another shape is the exercise's "
+                                                   "failure (CheckFailed, naming the exercise), not an argument error",
+    "dpgcore.checks._base.compare:expected:big-entry": "a valid reference far from the answer: the exercise's failure "
+                                                       "(CheckFailed) is the verdict",
+    "dpgcore.checks._base.diagnose:expected:shape": "the reference sets the shape: an answer of another shape gets the "
+                                                    "fallback message (the student's mistake), not an argument error",
     "dpgcore.settings.workers_per_job:jobs:huge": "a quotient of two numbers: at least one worker",
+    "dpgcore.rl.lab.claims.count_phrase:n:huge": "a phrase about two numbers (\"2 of 10^12 seeds\"): nothing grows with n",
+    "dpgcore.rl.lab.measures.zero_gradient:n_states:huge": "a limit, not work: at most the buffer's size states are drawn",
+    "dpgcore.rl.nstep.nstep_batch:n:huge": "a limit, not work: windows stop at the buffer's written slots, so no window is "
+                                           "longer than capacity / stride steps, and the loop stops there",
+    "dpgcore.rl.nstep.nstep_targets:n:huge": "a limit, not work: windows stop at the end of the stream, priced by its length",
+    "dpgcore.rl.per.beta_schedule:step:huge": "arithmetic on two numbers: past total_steps beta is 1",
+    "dpgcore.rl.per.beta_schedule:total_steps:huge": "arithmetic on two numbers: nothing grows with total_steps",
+    "dpgcore.rl.per.importance_weights:n_items:huge": "N cancels in the weights normalised by the buffer's largest: nothing "
+                                                      "is allocated or computed that grows with it",
     "dpgcore.course.submission.check_timeout:timeout:huge": "a timeout is a limit, not work: 10^12 s allows a slow cell",
     "dpgcore.course.reports.format_table:width:huge": "messages are cut at width; a wide one cuts none",
     "dpgcore.lqr.descent.optimal_gain:max_iter:huge": "a limit, not work: the iteration stops at the first stabilising gain",
     "dpgcore.noise.OrnsteinUhlenbeck.moments_after:k:huge": "a closed form in a^k: its cost does not grow with k",
+    "dpgcore.constraints.project_box:high:inf-entry": "an infinite upper bound is a half-open box: the clip is exact",
+    "dpgcore.searchmimic.regression_displacement:n_steps:huge": "a closed form in (1 - alpha lambda)^k: nothing iterated",
     "dpgcore.tabular.mdp.resolvent_solve:gamma:one": "gamma = 1 is the undiscounted resolvent, solvable for a substochastic P; "
                                                      "Exercise 1.4's check forms it for a stochastic P to name a missing discount",
 }
@@ -75,456 +92,20 @@ DELIBERATE = {
 # fix; the exemption covers the parameter, whose failing labels move with those modules' edits.
 PENDING: dict[str, str] = {
 # BEGIN PENDING
-    'dpgcore._cluster.check_scheduler:address': 'no-baseline',
-    'dpgcore._cluster.connect:address': 'no-baseline',
-    'dpgcore.checks._base.call:fn': 'no-baseline',
-    'dpgcore.checks._base.call_on_copies:fn': 'no-baseline',
-    'dpgcore.checks._base.compare:quantity,yours,rtol': 'no-baseline',
-    'dpgcore.checks._base.diagnose:yours,mistakes': 'no-baseline',
-    'dpgcore.checks._base.fail:message': 'no-baseline',
-    'dpgcore.checks._base.passed:label': 'bytes int none',
-    'dpgcore.checks._base.passed:max_error': 'inf list nan str',
-    'dpgcore.checks.constraints.project_reacher:seed': 'float huge neg none str',
-    'dpgcore.checks.constraints.reacher_lmo:seed': 'float huge neg none str',
-    'dpgcore.checks.constraints.wedge_angle:seed': 'float huge neg none str',
-    'dpgcore.checks.distributional.categorical_projection:seed': 'float huge neg none str',
-    'dpgcore.checks.distributional.closed_support:seed': 'float huge neg none str',
-    'dpgcore.checks.distributional.cramer_distance:seed': 'float huge neg none str',
-    'dpgcore.checks.distributional.nstep_distribution_target:seed': 'float huge neg none str',
-    'dpgcore.checks.distributional.variance_bound:seed': 'float huge neg none str',
-    'dpgcore.checks.gradcheck.central_difference:seed': 'float huge neg none str',
-    'dpgcore.checks.gradcheck.quadratic_form_gradient:seed': 'float huge neg none str',
-    'dpgcore.checks.gradcheck.softmax_transition_jacobian:seed': 'float huge neg none str',
-    'dpgcore.checks.lqr.lqr_gradient:seed': 'float huge neg none str',
-    'dpgcore.checks.lqr.lyapunov_fixed_point:seed': 'float huge neg none str',
-    'dpgcore.checks.lqr.natural_gradient_step:seed': 'float huge neg none str',
-    'dpgcore.checks.lqr.noisy_lqr_gradient:seed': 'float huge neg none str',
-    'dpgcore.checks.noise.ar1_stationary_variance:seed': 'huge neg none str',
-    'dpgcore.checks.noise.euler_stationary_variance:seed': 'huge neg none str',
-    'dpgcore.checks.noise.ou_exact_step:seed': 'huge neg none str',
-    'dpgcore.checks.noise.ou_variance_after_reset:seed': 'huge neg none str',
-    'dpgcore.checks.overestimation.bias_fixed_point:seed': 'huge neg none str',
-    'dpgcore.checks.overestimation.clipped_double_bias:seed': 'huge neg none str',
-    'dpgcore.checks.overestimation.clipped_double_estimate:seed': 'huge neg none str',
-    'dpgcore.checks.overestimation.expected_max_of_two:seed': 'huge neg none str',
-    'dpgcore.checks.overestimation.first_order_overestimate:seed': 'huge neg none str',
-    'dpgcore.checks.pixels.baselined_score_variance:seed': 'float huge neg none str',
-    'dpgcore.checks.pixels.gaussian_kl:seed': 'float huge neg none str',
-    'dpgcore.checks.pixels.reparameterized_sample:seed': 'float huge neg none str',
-    'dpgcore.checks.rl.agent.actor_loss:seed': 'float huge neg none str',
-    'dpgcore.checks.rl.agent.actor_loss:student_fn': 'none not-callable',
-    'dpgcore.checks.rl.agent.actor_update_steps:seed': 'float huge neg none str',
-    'dpgcore.checks.rl.agent.actor_update_steps:student_fn': 'none not-callable',
-    'dpgcore.checks.rl.agent.clipped_double_q_target:seed': 'huge neg none str',
-    'dpgcore.checks.rl.agent.polyak_update:seed': 'huge neg none str',
-    'dpgcore.checks.rl.agent.smoothed_target_action:seed': 'huge neg none str',
-    'dpgcore.checks.rl.agent.td3_target:seed': 'float huge neg none str',
-    'dpgcore.checks.rl.agent.td3_target:student_fn': 'none not-callable',
-    'dpgcore.checks.rl.agent.td_target:seed': 'huge neg none str',
-    'dpgcore.checks.rl.agent_update.ddpg_update:seed': 'float huge neg none str',
-    'dpgcore.checks.rl.agent_update.ddpg_update:student_fn': 'none not-callable',
-    'dpgcore.checks.rl.agent_update.td3_update:seed': 'float huge neg none str',
-    'dpgcore.checks.rl.agent_update.td3_update:student_fn': 'none not-callable',
-    'dpgcore.checks.rl.nstep.nstep_target:seed': 'float huge neg none str',
-    'dpgcore.checks.rl.per.priority_weights:seed': 'float huge neg none str',
-    'dpgcore.checks.rl.pixel_envs.encode_observation:vae_params': 'no-baseline',
-    'dpgcore.checks.rl.vae.elbo:seed': 'float huge neg none str',
-    'dpgcore.checks.rl.vae.elbo:student_fn': 'none not-callable',
-    'dpgcore.checks.searchmimic.mimic_displacement:seed': 'float huge neg none str',
-    'dpgcore.checks.searchmimic.mimic_loss:seed': 'float huge neg none str',
-    'dpgcore.checks.searchmimic.mimic_loss:student_fn': 'none not-callable',
-    'dpgcore.checks.searchmimic.search_target:seed': 'float huge neg none str',
-    'dpgcore.checks.searchmimic.search_target:student_fn': 'none not-callable',
-    'dpgcore.checks.summary.summary:entries': 'no-baseline',
-    'dpgcore.checks.tabular.actor_critic.compatible_weights:mdp': 'int str',
-    'dpgcore.checks.tabular.actor_critic.compatible_weights:seed': 'float huge neg none str',
-    'dpgcore.checks.tabular.actor_critic.compatible_weights:student_fn': 'none not-callable',
-    'dpgcore.checks.tabular.gaussian.cubic_gap_constant:seed': 'float huge neg none str',
-    'dpgcore.checks.tabular.gaussian.gaussian_expectation:seed': 'float huge neg none str',
-    'dpgcore.checks.tabular.gaussian.gaussian_score:seed': 'float huge neg none str',
-    'dpgcore.checks.tabular.gaussian.gaussian_score:student_fn': 'none not-callable',
-    'dpgcore.checks.tabular.gradient.assemble_dpg:mdp': 'int str',
-    'dpgcore.checks.tabular.gradient.assemble_dpg:seed': 'float huge neg none str',
-    'dpgcore.checks.tabular.gradient.assemble_dpg:student_fn': 'none not-callable',
-    'dpgcore.checks.tabular.gradient.value_gradient:mdp': 'int str',
-    'dpgcore.checks.tabular.gradient.value_gradient:seed': 'float huge neg none str',
-    'dpgcore.checks.tabular.gradient.value_gradient:student_fn': 'none not-callable',
-    'dpgcore.checks.tabular.mdp.action_value_gradient:mdp': 'int str',
-    'dpgcore.checks.tabular.mdp.action_value_gradient:seed': 'float huge neg none str',
-    'dpgcore.checks.tabular.mdp.action_value_gradient:student_fn': 'none not-callable',
-    'dpgcore.checks.tabular.mdp.state_visitation:mdp': 'int str',
-    'dpgcore.checks.tabular.mdp.state_visitation:seed': 'float huge neg none str',
-    'dpgcore.checks.tabular.mdp.state_visitation:student_fn': 'none not-callable',
-    'dpgcore.checks.tabular.offpolicy.dropped_term:mdp': 'int str',
-    'dpgcore.checks.tabular.offpolicy.dropped_term:seed': 'float huge neg none str',
-    'dpgcore.checks.tabular.offpolicy.offpolicy_dpg:mdp': 'int str',
-    'dpgcore.checks.tabular.offpolicy.offpolicy_dpg:seed': 'float huge neg none str',
-    'dpgcore.constraints.frank_wolfe:a0': 'strings',
-    'dpgcore.constraints.frank_wolfe:bandit': 'int none str',
-    'dpgcore.constraints.frank_wolfe:n_steps': 'float huge nan neg none str zero',
-    'dpgcore.constraints.penalty_solution:bandit': 'int none str',
-    'dpgcore.constraints.penalty_solution:penalty': 'list none str',
-    'dpgcore.constraints.project_ball:radius': 'list none str',
-    'dpgcore.constraints.project_ball:x': 'inf-entry nan-entry none shape strings',
-    'dpgcore.constraints.project_box:high': 'inf-entry shape strings',
-    'dpgcore.constraints.project_box:low': 'shape strings',
-    'dpgcore.constraints.project_box:x': 'inf-entry nan-entry none shape strings',
-    'dpgcore.constraints.project_reacher:radius2': 'list none str',
-    'dpgcore.constraints.project_reacher:slab': 'list none str',
-    'dpgcore.constraints.project_reacher:x': 'strings',
-    'dpgcore.constraints.project_reacher_numpy:radius2': 'inf list nan neg none str zero',
-    'dpgcore.constraints.project_reacher_numpy:slab': 'inf list nan neg none str zero',
-    'dpgcore.constraints.project_reacher_numpy:x': 'inf-entry nan-entry none shape strings',
-    'dpgcore.constraints.project_slab:slab': 'list none str',
-    'dpgcore.constraints.project_slab:x': 'inf-entry nan-entry none shape strings',
-    'dpgcore.constraints.projected_dpg_ascent:bandit': 'int none str',
-    'dpgcore.constraints.projected_dpg_ascent:learning_rate': 'inf list nan neg none str zero',
-    'dpgcore.constraints.projected_dpg_ascent:n_steps': 'float huge nan neg none str zero',
-    'dpgcore.constraints.projected_dpg_ascent:raw0': 'strings',
-    'dpgcore.constraints.projected_search_mimic:bandit': 'int none str',
-    'dpgcore.constraints.projected_search_mimic:eta': 'inf list nan none str',
-    'dpgcore.constraints.projected_search_mimic:learning_rate': 'inf list nan neg none str zero',
-    'dpgcore.constraints.projected_search_mimic:n_steps': 'float huge nan neg none str zero',
-    'dpgcore.constraints.projected_search_mimic:raw0': 'strings',
-    'dpgcore.constraints.projection_jacobian:project': 'none not-callable',
-    'dpgcore.constraints.projection_jacobian:x': 'strings',
-    'dpgcore.constraints.quadratic_bandit:a_star': 'strings',
-    'dpgcore.constraints.quadratic_bandit:radius2': 'list none str',
-    'dpgcore.constraints.quadratic_bandit:slab': 'list none str',
-    'dpgcore.constraints.reacher_corners:radius2': 'list none str',
-    'dpgcore.constraints.reacher_corners:slab': 'list none str',
-    'dpgcore.constraints.reacher_lmo:g': 'strings',
-    'dpgcore.constraints.reacher_lmo:radius2': 'list none str',
-    'dpgcore.constraints.reacher_lmo:slab': 'list none str',
-    'dpgcore.constraints.reacher_region:radius2': 'list none str',
-    'dpgcore.constraints.reacher_region:slab': 'list none str',
-    'dpgcore.constraints.reacher_region:x': 'strings',
-    'dpgcore.constraints.reacher_violation:radius2': 'inf list nan neg none str zero',
-    'dpgcore.constraints.reacher_violation:slab': 'inf list nan neg none str zero',
-    'dpgcore.constraints.reacher_violation:x': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.constraints.reacher_wedge_angle:radius2': 'list none str',
-    'dpgcore.constraints.reacher_wedge_angle:slab': 'list none str',
-    'dpgcore.constraints.zero_gradient_fraction:dqda': 'str',
-    'dpgcore.constraints.zero_gradient_fraction:project': 'none not-callable',
-    'dpgcore.constraints.zero_gradient_fraction:raw_actions': 'strings',
-    'dpgcore.course.site.build_site:executed': 'empty int',
-    'dpgcore.course.site.build_site:masters': 'empty int missing',
-    'dpgcore.course.site.build_site:out': 'empty int under-file',
-    'dpgcore.course.site.build_site:quiet': 'int none str',
-    'dpgcore.course.site.build_site:student': 'bytes int',
-    'dpgcore.course.site.build_site:syllabus': 'empty int missing',
-    'dpgcore.course.site.escape_table_math:markdown': 'no-baseline',
-    'dpgcore.course.site.executed_notebooks:folder': 'empty int none under-file',
-    'dpgcore.course.site.external_loads:site': 'no-baseline',
-    'dpgcore.course.site.hints_to_dropdowns:markdown': 'no-baseline',
     'dpgcore.course.syllabus.read_syllabus:path': 'empty int missing none',
-    'dpgcore.distributional.distances.cramer_distance:atoms_p': 'inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.distances.cramer_distance:atoms_q': 'inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.distances.cramer_distance:probs_p': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.distances.cramer_distance:probs_q': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.distances.wasserstein1:atoms_p': 'inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.distances.wasserstein1:atoms_q': 'inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.distances.wasserstein1:probs_p': 'inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.distances.wasserstein1:probs_q': 'inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.nstep.nstep_categorical_targets:next_probs': 'big-entry shape',
-    'dpgcore.distributional.nstep.nstep_categorical_targets:rewards': 'shape',
-    'dpgcore.distributional.operators.categorical_action_value:a': 'inf-entry nan-entry shape',
-    'dpgcore.distributional.operators.categorical_action_value:s': 'float huge nan neg none str zero',
-    'dpgcore.distributional.operators.categorical_action_value:support': 'strings',
-    'dpgcore.distributional.operators.categorical_bellman:support': 'strings',
-    'dpgcore.distributional.operators.categorical_dpg_gradient:support': 'strings',
-    'dpgcore.distributional.operators.categorical_evaluation:support': 'strings',
-    'dpgcore.distributional.operators.closed_support_bounds:gamma': 'none str',
-    'dpgcore.distributional.operators.closed_support_bounds:rewards': 'inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.operators.distributional_bellman:support': 'strings',
-    'dpgcore.distributional.operators.sample_returns:horizon': 'float huge nan neg str zero',
-    'dpgcore.distributional.operators.sample_returns:n_episodes': 'float huge nan neg none str zero',
-    'dpgcore.distributional.operators.sample_returns:seed': 'float huge neg none str',
-    'dpgcore.distributional.operators.sample_returns:state': 'zero',
-    'dpgcore.distributional.operators.variance_excess_bound:gamma': 'none str',
-    'dpgcore.distributional.operators.variance_excess_bound:spacing': 'list none str',
-    'dpgcore.distributional.projection.categorical_mean:probs': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.projection.categorical_mean:support': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.distributional.projection.categorical_projection:atoms': 'strings',
-    'dpgcore.distributional.projection.categorical_projection:probs': 'strings',
-    'dpgcore.distributional.projection.categorical_projection:support': 'strings',
-    'dpgcore.distributional.projection.categorical_support:n_atoms': 'huge',
-    'dpgcore.distributional.projection.categorical_support:v_max': 'list none str',
-    'dpgcore.distributional.projection.categorical_support:v_min': 'list none str',
-    'dpgcore.pixels.frames_to_inputs:frames': 'shape',
-    'dpgcore.pixels.gauss_hermite_expectation:f': 'none not-callable',
-    'dpgcore.pixels.gauss_hermite_expectation:mean': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.gauss_hermite_expectation:n_nodes': 'float huge nan none str',
-    'dpgcore.pixels.gauss_hermite_expectation:std': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.gaussian_kl:log_var': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.gaussian_kl:mean': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.gaussian_log_likelihood:mean': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.gaussian_log_likelihood:sigma': 'inf list nan neg none str',
-    'dpgcore.pixels.gaussian_log_likelihood:x': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.gradient_estimator_variances:baseline': 'inf list nan none str',
-    'dpgcore.pixels.gradient_estimator_variances:df': 'none not-callable',
-    'dpgcore.pixels.gradient_estimator_variances:f': 'none not-callable',
-    'dpgcore.pixels.gradient_estimator_variances:mean': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.gradient_estimator_variances:n_nodes': 'float huge nan none str',
-    'dpgcore.pixels.gradient_estimator_variances:std': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.kl_by_quadrature:log_var': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.kl_by_quadrature:mean': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.kl_by_quadrature:n_nodes': 'float huge nan none str',
-    'dpgcore.pixels.pathwise_gradient_samples:df': 'none not-callable',
-    'dpgcore.pixels.pathwise_gradient_samples:eps': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.pathwise_gradient_samples:mean': 'inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.pathwise_gradient_samples:std': 'inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.render:qpos': 'strings',
-    'dpgcore.pixels.reparameterize:eps': 'inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.reparameterize:log_var': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.reparameterize:mean': 'inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.score_function_samples:baseline': 'inf list nan none str',
-    'dpgcore.pixels.score_function_samples:eps': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.score_function_samples:f': 'none not-callable',
-    'dpgcore.pixels.score_function_samples:mean': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.pixels.score_function_samples:std': 'inf-entry nan-entry none shape strings',
-    'dpgcore.rl.agent.AgentConfig.learner:capacity': 'huge',
-    'dpgcore.rl.agent.AgentConfig:batch_size': 'huge',
-    'dpgcore.rl.agent.AgentConfig:clipped_double_q': 'int none str',
-    'dpgcore.rl.agent.AgentConfig:fw_alpha': 'above below nan none str',
-    'dpgcore.rl.agent.AgentConfig:gamma': 'none str',
-    'dpgcore.rl.agent.AgentConfig:hidden': 'int none str',
-    'dpgcore.rl.agent.AgentConfig:mimic_eta': 'inf list none str',
-    'dpgcore.rl.agent.AgentConfig:mimic_steps': 'float huge none str',
-    'dpgcore.rl.agent.AgentConfig:policy_delay': 'float huge nan none str',
-    'dpgcore.rl.agent.AgentConfig:tau': 'none str',
-    'dpgcore.rl.agent.LearnerConfig:batch_size': 'huge',
-    'dpgcore.rl.agent.LearnerConfig:gamma': 'none str',
-    'dpgcore.rl.agent.LearnerConfig:hidden': 'int none str',
-    'dpgcore.rl.agent.LearnerConfig:tau': 'none str',
-    'dpgcore.rl.agent.actor_loss:actor,critic,action_scale,action_offset': 'no-baseline',
-    'dpgcore.rl.agent.agent_init:action_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.agent.agent_init:action_high': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.agent.agent_init:action_low': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.agent.agent_init:config': 'int none str',
-    'dpgcore.rl.agent.agent_init:key': 'int none str',
-    'dpgcore.rl.agent.agent_init:obs_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.agent.batch_td_target:batch': 'int none str',
-    'dpgcore.rl.agent.batch_td_target:config': 'int none str',
-    'dpgcore.rl.agent.batch_td_target:state': 'int none str',
-    'dpgcore.rl.agent.clipped_double_q_target:q1_next,q2_next': 'no-baseline',
-    'dpgcore.rl.agent.critic_loss:critic_params': 'no-baseline',
-    'dpgcore.rl.agent.polyak_update:online': 'no-baseline',
-    'dpgcore.rl.agent.smoothed_target_action:next_action,eps,noise_clip,low,high': 'no-baseline',
-    'dpgcore.rl.agent.td_target:q_next': 'no-baseline',
-    'dpgcore.rl.agent.with_student_code:config': 'int none str',
-    'dpgcore.rl.command.train_command:args': 'no-baseline',
-    'dpgcore.rl.constraints_env.ProjectActions.action:action': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.constraints_env.ProjectActions.step:action': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.constraints_env.ProjectActions:env': 'no-baseline',
-    'dpgcore.rl.constraints_env.make_constrained_reacher:radius2': 'list none str',
-    'dpgcore.rl.constraints_env.make_constrained_reacher:slab': 'list none str',
-    'dpgcore.rl.d4pg.D4PGConfig.learner:capacity': 'huge',
-    'dpgcore.rl.d4pg.D4PGConfig:alpha': 'none str',
-    'dpgcore.rl.d4pg.D4PGConfig:batch_size': 'huge',
-    'dpgcore.rl.d4pg.D4PGConfig:beta0': 'none str',
-    'dpgcore.rl.d4pg.D4PGConfig:gamma': 'none str',
-    'dpgcore.rl.d4pg.D4PGConfig:hidden': 'int none str',
-    'dpgcore.rl.d4pg.D4PGConfig:n_actors': 'float huge nan none str',
-    'dpgcore.rl.d4pg.D4PGConfig:n_atoms': 'huge nan none str',
-    'dpgcore.rl.d4pg.D4PGConfig:n_step': 'float huge nan none str',
-    'dpgcore.rl.d4pg.D4PGConfig:prioritized': 'int none str',
-    'dpgcore.rl.d4pg.D4PGConfig:priority_eps': 'inf list nan neg none str',
-    'dpgcore.rl.d4pg.D4PGConfig:tau': 'none str',
-    'dpgcore.rl.d4pg.D4PGConfig:v_max': 'list none str',
-    'dpgcore.rl.d4pg.D4PGConfig:v_min': 'list none str',
-    'dpgcore.rl.d4pg.categorical_target:batch': 'int none str',
-    'dpgcore.rl.d4pg.categorical_target:config': 'int none str',
-    'dpgcore.rl.d4pg.categorical_target:state': 'int none str',
-    'dpgcore.rl.d4pg.critic_distribution:action': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.d4pg.critic_distribution:config': 'int none str',
-    'dpgcore.rl.d4pg.critic_distribution:obs': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.d4pg.critic_distribution:state': 'int none str',
-    'dpgcore.rl.d4pg.d4pg_config:env_id': 'bytes int none',
-    'dpgcore.rl.d4pg.d4pg_init:action_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.d4pg.d4pg_init:action_high': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.d4pg.d4pg_init:action_low': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.d4pg.d4pg_init:config': 'int none str',
-    'dpgcore.rl.d4pg.d4pg_init:key': 'int none str',
-    'dpgcore.rl.d4pg.d4pg_init:obs_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.d4pg.policy_value:config': 'int none str',
-    'dpgcore.rl.d4pg.policy_value:obs': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.d4pg.policy_value:state': 'int none str',
-    'dpgcore.rl.d4pg.project_to_support:atoms,probs,support': 'no-baseline',
-    'dpgcore.rl.envs.make_env:env_id': 'bytes int none',
-    'dpgcore.rl.envs.observe:env': 'no-baseline',
-    'dpgcore.rl.envs.set_sim_state:env': 'no-baseline',
-    'dpgcore.rl.envs.sim_state:env': 'no-baseline',
-    'dpgcore.rl.lab.claims.count_phrase:k': 'float none str',
-    'dpgcore.rl.lab.claims.count_phrase:n': 'huge none str',
-    'dpgcore.rl.lab.claims.count_phrase:noun': 'bytes int none',
-    'dpgcore.rl.lab.claims.failure_claim:name': 'no-baseline',
-    'dpgcore.rl.lab.claims.first_steps_at:records': 'int none str',
-    'dpgcore.rl.lab.claims.first_steps_at:threshold': 'inf list nan none str',
-    'dpgcore.rl.lab.claims.late_value_gaps:records': 'int none str',
-    'dpgcore.rl.lab.claims.overestimate_claim:baseline': 'no-baseline',
-    'dpgcore.rl.lab.claims.ranking_claim:runs': 'int str',
-    'dpgcore.rl.lab.claims.ranking_claim:threshold': 'inf list nan none str',
-    'dpgcore.rl.lab.claims.reach_claim:name': 'no-baseline',
-    'dpgcore.rl.lab.claims.reach_title:runs': 'int none str',
-    'dpgcore.rl.lab.claims.reach_title:threshold': 'inf list nan none str',
-    'dpgcore.rl.lab.claims.same_returns_claim:name_a,record_a,name_b,record_b': 'no-baseline',
-    'dpgcore.rl.lab.claims.seeds_ending_at:records': 'int none str',
-    'dpgcore.rl.lab.claims.seeds_ending_at:threshold': 'inf list nan none str',
-    'dpgcore.rl.lab.claims.seeds_reaching:records': 'int none str',
-    'dpgcore.rl.lab.claims.seeds_reaching:threshold': 'inf list nan none str',
-    'dpgcore.rl.lab.claims.value_gap_claim:name': 'no-baseline',
-    'dpgcore.rl.lab.measures.return_distribution:result': 'no-baseline',
-    'dpgcore.rl.lab.measures.zero_gradient:result': 'no-baseline',
-    'dpgcore.rl.lab.plots.curve_band:key': 'int none str',
-    'dpgcore.rl.lab.plots.curve_band:records': 'int none str',
-    'dpgcore.rl.lab.plots.plot_learning_curves:ax': 'no-baseline',
-    'dpgcore.rl.lab.plots.plot_value_error:ax': 'no-baseline',
-    'dpgcore.rl.learner.Bound:fn': 'no-baseline',
-    'dpgcore.rl.learner.no_sampler:capacity': 'float huge nan neg none str zero',
-    'dpgcore.rl.learner.no_sampler:config': 'int none str',
-    'dpgcore.rl.learner.no_write_back:sampler,ticket,host_metrics': 'no-baseline',
-    'dpgcore.rl.learner.uniform_sample:sampler,n_updates,step,total_steps': 'no-baseline',
-    'dpgcore.rl.loop.TrainConfig:buffer_size': 'float huge nan neg str zero',
-    'dpgcore.rl.loop.TrainConfig:chunk': 'float huge nan none str',
-    'dpgcore.rl.loop.TrainConfig:eval_episodes': 'float huge nan none str',
-    'dpgcore.rl.loop.TrainConfig:eval_every': 'float huge nan none str',
-    'dpgcore.rl.loop.TrainConfig:progress': 'int none str',
-    'dpgcore.rl.loop.TrainConfig:solve_threshold': 'list str',
-    'dpgcore.rl.loop.TrainConfig:stop_at_threshold': 'int none str',
-    'dpgcore.rl.loop.TrainConfig:total_steps': 'float huge nan none str',
-    'dpgcore.rl.loop.TrainConfig:value_horizon': 'float huge nan neg none str zero',
-    'dpgcore.rl.loop.TrainConfig:value_states': 'float huge nan neg none str',
-    'dpgcore.rl.loop.TrainConfig:warmup_steps': 'float huge nan none str',
-    'dpgcore.rl.loop.evaluate:actor,action_scale,action_offset': 'no-baseline',
-    'dpgcore.rl.loop.train:algo': 'int none unknown',
-    'dpgcore.rl.loop.train:config': 'int none str',
-    'dpgcore.rl.loop.train:env_id': 'bytes int none',
-    'dpgcore.rl.loop.train:obs_wrapper': 'int str',
-    'dpgcore.rl.loop.train:seed': 'float huge neg none str',
-    'dpgcore.rl.mimic.frank_wolfe_targets:alpha': 'no-baseline',
-    'dpgcore.rl.mimic.mimic_actor_step:actor_opt': 'no-baseline',
-    'dpgcore.rl.mimic.project_actions:action_set': 'no-baseline',
-    'dpgcore.rl.mimic.projected_actor_loss:actor_params,critic_params,action_set': 'no-baseline',
-    'dpgcore.rl.mimic.zero_gradient_fraction:action_set': 'int none unknown',
-    'dpgcore.rl.mimic.zero_gradient_fraction:obs': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.mimic.zero_gradient_fraction:state': 'int none str',
-    'dpgcore.rl.networks.actor_apply:action_scale,action_offset': 'no-baseline',
-    'dpgcore.rl.networks.actor_apply_numpy:action_scale,action_offset': 'no-baseline',
-    'dpgcore.rl.networks.actor_init:action_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.networks.actor_init:hidden': 'int none str',
-    'dpgcore.rl.networks.actor_init:obs_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.networks.critic_apply:action': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.networks.critic_apply:obs': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.networks.critic_apply:params': 'int none str',
-    'dpgcore.rl.networks.critic_init:action_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.networks.critic_init:hidden': 'int none str',
-    'dpgcore.rl.networks.critic_init:n_critics': 'float huge nan neg none str zero',
-    'dpgcore.rl.networks.critic_init:obs_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.networks.host_params:params': 'int none str',
-    'dpgcore.rl.networks.mlp_apply:params': 'int none str',
-    'dpgcore.rl.networks.mlp_apply:x': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.networks.mlp_apply_numpy:params': 'int none str',
-    'dpgcore.rl.networks.mlp_apply_numpy:x': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.networks.mlp_init:sizes': 'no-baseline',
-    'dpgcore.rl.nstep.nstep_batch:idx': 'no-baseline',
-    'dpgcore.rl.nstep.nstep_targets:rewards,next_values': 'no-baseline',
-    'dpgcore.rl.per.PrioritizedSampler.add:idx': 'no-baseline',
-    'dpgcore.rl.per.PrioritizedSampler.sample:shape,beta': 'no-baseline',
-    'dpgcore.rl.per.PrioritizedSampler.update:idx,td_errors': 'no-baseline',
-    'dpgcore.rl.per.PrioritizedSampler:alpha': 'none str',
-    'dpgcore.rl.per.PrioritizedSampler:capacity': 'huge',
-    'dpgcore.rl.per.PrioritizedSampler:eps': 'inf list none str',
-    'dpgcore.rl.per.SumTree.find:u': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.per.SumTree.get:idx': 'no-baseline',
-    'dpgcore.rl.per.SumTree.set:idx,values': 'no-baseline',
-    'dpgcore.rl.per.SumTree:capacity': 'huge',
-    'dpgcore.rl.per.beta_schedule:step,total_steps,beta0': 'no-baseline',
-    'dpgcore.rl.per.importance_weights:probs,n_items,beta': 'no-baseline',
-    'dpgcore.rl.per.weighted_td_fixed_point:rewards,sample_weights': 'no-baseline',
-    'dpgcore.rl.pixel_envs.ObservationSpec:kind': 'no-baseline',
-    'dpgcore.rl.pixel_envs.PixelObservation.features:qpos': 'no-baseline',
-    'dpgcore.rl.pixel_envs.PixelObservation.observation:observation': 'no-baseline',
-    'dpgcore.rl.pixel_envs.PixelObservation:env': 'no-baseline',
-    'dpgcore.rl.pixel_envs.collect_frames:n_frames,seed': 'no-baseline',
-    'dpgcore.rl.pixel_envs.make_observation_spec:env_id': 'bytes int none',
-    'dpgcore.rl.pixel_envs.make_observation_spec:latent_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.pixel_envs.make_observation_spec:n_frames': 'float huge nan neg none str zero',
-    'dpgcore.rl.pixel_envs.make_observation_spec:obs': 'big-entry inf-entry nan-entry shape strings',
-    'dpgcore.rl.pixel_envs.make_observation_spec:seed': 'float huge neg none str',
-    'dpgcore.rl.pixel_envs.make_observation_spec:vae_steps': 'float huge nan neg none str zero',
-    'dpgcore.rl.replay.replay_add:action': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.replay.replay_add:buf': 'int none str',
-    'dpgcore.rl.replay.replay_add:next_obs': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.replay.replay_add:obs': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.replay.replay_add:reward': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.replay.replay_add:sim_state': 'int str',
-    'dpgcore.rl.replay.replay_add:terminated': 'inf-entry nan-entry none shape strings',
-    'dpgcore.rl.replay.replay_add:truncated': 'inf-entry nan-entry none shape strings',
-    'dpgcore.rl.replay.replay_init:action_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.replay.replay_init:capacity': 'float nan none str',
-    'dpgcore.rl.replay.replay_init:obs_dim': 'float huge nan neg none str zero',
-    'dpgcore.rl.replay.replay_init:sim_state_dim': 'float huge nan neg none str',
-    'dpgcore.rl.replay.replay_sample:shape': 'no-baseline',
-    'dpgcore.rl.sweep.train_many:config': 'int none str',
-    'dpgcore.rl.sweep.train_many:env_id': 'bytes int none',
-    'dpgcore.rl.sweep.train_many:measure': 'not-callable',
-    'dpgcore.rl.sweep.train_many:progress': 'int none str',
-    'dpgcore.rl.sweep.train_many:runs': 'int none str',
-    'dpgcore.rl.sweep.train_many:scheduler': 'bytes int',
-    'dpgcore.rl.sweep.train_many:seeds': 'int none str',
-    'dpgcore.rl.sweep.train_many:workers': 'float huge nan neg str zero',
-    'dpgcore.rl.vae.decode:z': 'no-baseline',
-    'dpgcore.rl.vae.elbo:eps,obs_sigma': 'no-baseline',
-    'dpgcore.rl.vae.encode:params': 'int none str',
-    'dpgcore.rl.vae.encode:x': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.vae.encode_numpy:params': 'int none str',
-    'dpgcore.rl.vae.encode_numpy:x': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.rl.vae.host_vae:params': 'int none str',
-    'dpgcore.rl.vae.linear_probe:train_features,train_targets,test_features,test_targets': 'no-baseline',
-    'dpgcore.rl.vae.train_vae:frames,latent_dim,steps,seed': 'no-baseline',
-    'dpgcore.rl.vae.vae_init:image_size,latent_dim': 'no-baseline',
-    'dpgcore.rl.values.monte_carlo_returns:actor_np,action_scale,action_offset,sim_states': 'no-baseline',
-    'dpgcore.rl.values.start_states:env_id': 'bytes int none',
-    'dpgcore.rl.values.start_states:n_episodes': 'float huge nan neg none str zero',
-    'dpgcore.rl.values.start_states:seed': 'float huge neg none str',
-    'dpgcore.rl.values.value_estimates:buffer': 'int none str',
-    'dpgcore.rl.values.value_estimates:env_id': 'bytes int none',
-    'dpgcore.rl.values.value_estimates:envs': 'int str',
-    'dpgcore.rl.values.value_estimates:gamma': 'above below nan none str',
-    'dpgcore.rl.values.value_estimates:horizon': 'float huge nan neg none str zero',
-    'dpgcore.rl.values.value_estimates:n_states': 'float huge nan neg none str zero',
-    'dpgcore.rl.values.value_estimates:policy_value': 'int str',
-    'dpgcore.rl.values.value_estimates:rng': 'int none str',
-    'dpgcore.rl.values.value_estimates:state': 'int none str',
-    'dpgcore.searchmimic.ddpg_loss:actor_params,critic_params,actor_fn,critic_fn': 'no-baseline',
-    'dpgcore.searchmimic.greedy_search:n_starts': 'huge',
-    'dpgcore.searchmimic.greedy_search:seed': 'float huge neg none str',
-    'dpgcore.searchmimic.greedy_search:start_scale': 'inf list nan neg none str',
-    'dpgcore.searchmimic.mimic_loss:actor_params,actor_fn': 'no-baseline',
-    'dpgcore.searchmimic.mimic_regression:actor_params,critic_params,learning_rate,actor_fn,critic_fn': 'no-baseline',
-    'dpgcore.searchmimic.policy_iteration:actions0': 'big-entry inf-entry nan-entry none shape strings',
-    'dpgcore.searchmimic.policy_iteration:n_iterations': 'float huge nan neg none str zero',
-    'dpgcore.searchmimic.policy_iteration:n_starts': 'float huge nan neg none str zero',
-    'dpgcore.searchmimic.policy_iteration:seed': 'float huge neg none str',
-    'dpgcore.searchmimic.regression_cosines:actor_params,critic_params,learning_rate,actor_fn,critic_fn': 'no-baseline',
-    'dpgcore.searchmimic.regression_displacement:jacobians,dqda,learning_rate': 'no-baseline',
-    'dpgcore.searchmimic.search_targets:actor_params,critic_params,actor_fn,critic_fn': 'no-baseline',
-    'dpgcore.searchmimic.tabular_search:eta': 'list none str',
-    'dpgcore.searchmimic.tree_cosine:a': 'inf-entry nan-entry none shape strings',
-    'dpgcore.searchmimic.tree_cosine:b': 'inf-entry nan-entry none shape strings',
 # END PENDING
 }
 
 # Pending in a module other people are changing, seen through a door this walker's author owns.
 PENDING_THROUGH = {
-    "cli train:--env": "dpgcore.rl.command (under change) refuses an unknown --env only after it has checked --out, "
-                       "which the walker's baseline makes unwritable so that nothing trains",
 }
 
 # Parameters that are not walked, with the reason.
 NOT_WALKED = {
     "*:self": "the instance",
+    "dpgcore.checks._base.compare:yours": "the student's answer: a wrong one (NaN, another shape, strings) is the exercise's "
+                                          "verdict, a CheckFailed naming the exercise, never an argument error",
+    "dpgcore.checks._base.diagnose:yours": "the student's answer: any value gets a message (a named mistake or the fallback)",
     "dpgcore.course.execution.*:*": "the grader's per-notebook steps, called by grade() and the Dask task with what grade() checked",
     "dpgcore.course.scan.*:*": "writes the guard and check cells of a graded notebook from what grade() checked",
     "dpgcore.course.sandbox.*:*": "the bubblewrap command line of one graded notebook, built by the grader itself",
@@ -532,6 +113,15 @@ NOT_WALKED = {
     "dpgcore.course.tripwire.wrap:*": "grader internals run inside a graded kernel; wrap() receives the grader's own values",
     "dpgcore.course.integrity.*:*": "runs inside a graded kernel, from the guard cell the grader writes",
     "dpgcore.course.attribution.*:*": "runs inside a graded kernel, fed by the integrity guard",
+    **{f"dpgcore.rl.agent.{name}:*": "a piece of AgentCode (the exercises' formula), traced inside the jitted update with "
+       "what the update built; the exercise's check feeds it" for name in
+       ("td_target", "clipped_double_q_target", "smoothed_target_action", "actor_loss", "polyak_update")},
+    **{f"dpgcore.rl.{name}:*": "traced inside the jitted update, with what the update built (checking there would "
+       "run inside jax.jit)" for name in ("agent.critic_loss", "mimic.project_actions", "mimic.projected_actor_loss",
+                                          "mimic.frank_wolfe_targets", "mimic.mimic_actor_step")},
+    **{f"dpgcore.rl.learner.{name}:*": "a host piece of a Learner: rl.train calls it once per chunk with what the learner "
+       "built (checking there would run inside the training loop)" for name in ("uniform_sample", "no_sampler", "no_write_back")},
+    "dpgcore.rl.command.train_command:*": "the body of dpg-course train, walked through the command line (cli train:--...)",
 }
 
 # A kind of public name with no door of its own.
@@ -802,14 +392,29 @@ KIND_BY_FUNCTION = {
     "dpgcore.course.submission.find_master:masters": "path_in",
     "dpgcore.course.workspace.update:folder": "path_out",
     "dpgcore.checks.*:student_fn": "callable",
+    "dpgcore.distributional.operators.categorical_action_value:s": "count0",
+    "dpgcore.distributional.operators.sample_returns:state": "count0",
+    "dpgcore.searchmimic.regression_displacement:n_steps": "count0",
+    "dpgcore.rl.loop.train:algo": "string",
+    "dpgcore.rl.mimic.ActorUpdate:adam_eps": "nonneg",
+    "dpgcore.checks._base.*:rtol": "nonneg",  # 0 compares exactly (integer counters)
+    "dpgcore.rl.replay.replay_sample:shape": "shape",
+    "dpgcore.rl.per.PrioritizedSampler.sample:shape": "shape",
+    "dpgcore.rl.per.beta_schedule:step": "count0",
+    "dpgcore.rl.replay.replay_add:reward": "real",
 }
 
 
 # Array parameters of any shape (a wrong shape is not a bad value there).
-ANY_SHAPE = ["dpgcore.gradcheck.*:x", "dpgcore.noise.autocorrelation:x", "dpgcore.noise.displacement:noise_path",
+ANY_SHAPE = ["dpgcore.gradcheck.*:x", "dpgcore.constraints.project_ball:x", "dpgcore.searchmimic.regression_displacement:jacobians",
+             "dpgcore.pixels.frames_to_inputs:frames",
+             "dpgcore.pixels.pathwise_gradient_samples:eps", "dpgcore.pixels.score_function_samples:eps",
+             "dpgcore.distributional.operators.closed_support_bounds:rewards", "dpgcore.noise.autocorrelation:x", "dpgcore.noise.displacement:noise_path",
              "dpgcore.overestimation.value_overestimate:alphas", "dpgcore.overestimation.expected_squared_field_gradient:frequencies",
              "dpgcore.tabular.gradient.tanh_linear_policy:features", "dpgcore.noise.perturb_params:params",
-             "dpgcore.noise.*.sample:x0"]
+             "dpgcore.noise.*.sample:x0", "dpgcore.rl.per.SumTree.get:idx", "dpgcore.rl.per.SumTree.find:u",
+             "dpgcore.rl.per.PrioritizedSampler.add:idx", "dpgcore.rl.per.importance_weights:probs",
+             "dpgcore.rl.nstep.nstep_batch:idx", "dpgcore.rl.vae.train_vae:frames"]
 
 
 def kind_of(qual: str, pname: str, annotation: str, example) -> str:
@@ -1095,10 +700,52 @@ class Examples:
 
         return d4pg.d4pg_config("InvertedPendulum-v5", hidden=(8, 8), batch_size=4)
 
+    def make_d4pg_state(self):
+        from dpgcore.rl import d4pg
+
+        return d4pg.d4pg_init(self.key, 3, 1, self.np.array([-1.0]), self.np.array([1.0]), self.d4pg_config)
+
     def make_train_config(self):
         from dpgcore import rl
 
         return rl.TrainConfig(total_steps=20, warmup_steps=10, chunk=5, eval_every=10, eval_episodes=1, progress=False)
+
+    def make_pendulum_env(self):
+        from dpgcore import rl
+
+        env = rl.make_env("InvertedPendulum-v5")
+        env.reset(seed=0)
+        return env
+
+    def make_reacher_env(self):
+        import gymnasium as gym
+
+        env = gym.make("Reacher-v5")
+        env.reset(seed=0)
+        return env
+
+    def make_pendulum_state(self):  # an agent for InvertedPendulum-v5's 4-d observations
+        from dpgcore import rl
+
+        return rl.agent_init(self.key, 4, 1, self.np.array([-3.0]), self.np.array([3.0]), self.agent_config)
+
+    def make_reacher_result(self):  # a TrainResult as rl.train returns it for ConstrainedReacher-v5 (10-d obs, 2-d actions)
+        from dpgcore import rl
+
+        buf = rl.replay_init(8, 10, 2)
+        for _ in range(4):
+            buf = rl.replay_add(buf, self.np.zeros(10), self.np.zeros(2), 1.0, self.np.zeros(10), False, False)
+        state = rl.agent_init(self.key, 10, 2, -self.np.ones(2), self.np.ones(2), self.agent_config)
+        record = {"seed": 0, "env": "ConstrainedReacher-v5", "agent_config": {"action_set": "reacher"}}
+        return rl.TrainResult(record, state, buf)
+
+    def make_pendulum_buf(self):  # with simulator states, for Monte Carlo rollouts
+        from dpgcore import rl
+
+        buf = rl.replay_init(16, 4, 1, 4)
+        for _ in range(6):
+            buf = rl.replay_add(buf, self.np.zeros(4), self.np.zeros(1), 1.0, self.np.zeros(4), False, False, self.np.zeros(4))
+        return buf
 
 
 def _ex(attr: str, transform=None):
@@ -1157,6 +804,10 @@ GOOD_BY_NAME = {
     "threshold": _v(100.0), "student_fn": _v(lambda *args, **kwargs: 0.0),
 }
 
+# a training record, as rl.train returns it (the fields the labs' claims and plots read)
+_RECORD = {"steps": [10, 20], "eval_returns": [1.0, 2.0], "seed": 0, "q_estimates": [1.0, 2.0], "mc_returns": [0.5, 1.5]}
+
+
 def _call(module: str, name: str, *args, **kwargs):
     """A baseline built by a library function (``_call("dpgcore.constraints", "quadratic_bandit", ...)``)."""
     import importlib
@@ -1165,6 +816,21 @@ def _call(module: str, name: str, *args, **kwargs):
 
 
 GOOD_BY_FUNCTION = {
+    # rl: the run's own config where "config" means a TrainConfig; D4PG's agent; a two-dimensional (Reacher) agent
+    "dpgcore.rl.loop.train": {"config": _ex("train_config")},
+    "dpgcore.rl.sweep.train_many": {"config": _ex("train_config"), "runs": _ex("agent_config", lambda c: {"a": c}),
+                                    "workers": _v(1), "progress": _v(False)},
+    "dpgcore.rl.loop.evaluate": {
+        "actor": _ex("key", lambda k: __import__("dpgcore.rl.networks", fromlist=["x"]).host_params(
+            __import__("dpgcore.rl.networks", fromlist=["x"]).actor_init(k, 4, 1, (8, 8)))),
+        "action_scale": _np("np.ones(1)"), "action_offset": _np("np.zeros(1)"), "n_episodes": _v(2)},
+    "dpgcore.rl.learner.Bound": {"fn": _v(len)},
+    "dpgcore.rl.d4pg.project_to_support": {"atoms": _np("np.linspace(-1.0, 11.0, 20).reshape(4, 5)"),
+                                           "probs": _np("np.full((4, 5), 0.2)"), "support": _np("np.linspace(0.0, 10.0, 11)")},
+    "dpgcore.rl.d4pg.*": {"config": _ex("d4pg_config"), "state": _ex("d4pg_state"), "action_dim": _v(1)},
+    "dpgcore.rl.agent.agent_init": {"action_dim": _v(1)},
+    "dpgcore.rl.mimic.zero_gradient_fraction": {"state": _ex("key", lambda k: __import__("dpgcore.rl.agent", fromlist=["x"]).agent_init(
+        k, 3, 2, [-1.0, -1.0], [1.0, 1.0], __import__("dpgcore.rl.agent", fromlist=["x"]).ddpg_config(hidden=(8, 8))))},
     # modules other helpers own: valid examples, so that what fails there is theirs, not a bad baseline's
     "dpgcore.constraints.*": {
         "x": _np("np.array([0.05, 0.02])"), "g": _np("np.array([1.0, 0.5])"), "low": _np("np.array([-1.0, -1.0])"),
@@ -1181,12 +847,20 @@ GOOD_BY_FUNCTION = {
         "V": _np("np.zeros(3)"), "state": _v(0)},
     "dpgcore.distributional.operators.*": {"probs": _np("np.full((3, 11), 1 / 11)")},
     "dpgcore.distributional.projection.categorical_mean": {"probs": _np("np.full(11, 1 / 11)")},
+    **{f"dpgcore.pixels.{name}": {"mean": _v(0.3), "std": _v(1.2)}  # these take scalars (mu, sigma)
+       for name in ("gauss_hermite_expectation", "gradient_estimator_variances", "pathwise_gradient_samples",
+                    "score_function_samples")},
     "dpgcore.pixels.*": {
         "qpos": _np("np.array([0.0, 0.1])"), "frames": _np("np.zeros((2, 8, 8), dtype=np.uint8)"),
         "mean": _np("np.zeros(3)"), "log_var": _np("np.zeros(3)"), "std": _np("np.ones(3)"), "eps": _np("np.zeros(3)"),
         "x": _np("np.zeros(3)"), "sigma": _v(1.0), "f": _v(lambda z: z**2), "df": _v(lambda z: 2 * z)},
     "dpgcore.searchmimic.tree_cosine": {"a": _np("np.ones(3)"), "b": _np("np.ones(3)")},
-    "dpgcore.searchmimic.*": {"eta": _v(0.1)},
+    "dpgcore.searchmimic.*": {
+        "eta": _v(0.1), "actor_params": _np("{'W': np.full((3, 2), 0.1)}"), "critic_params": _np("{'M': np.eye(3)[:, :2]}"),
+        "actor_fn": _v(lambda p, o: o @ p["W"]), "critic_fn": _v(lambda p, o, a: -((a - o @ p["M"]) ** 2).sum(-1)),
+        "obs": _np("np.linspace(-1.0, 1.0, 12).reshape(4, 3)"), "targets": _np("np.zeros((4, 2))"),
+        "learning_rate": _v(0.1), "jacobians": _np("np.linspace(-1.0, 1.0, 24).reshape(4, 2, 3)"),
+        "dqda": _np("np.ones((4, 2))")},
     "dpgcore.gradcheck.numerical_jacobian": {"f": _v(lambda x: __import__("numpy").asarray(x) ** 2)},
     "dpgcore.tabular.mdp.FiniteMDP": {
         "n_states": _v(3), "action_dim": _v(2), "gamma": _v(0.9), "mu0": _ex("mdp", lambda m: m.mu0),
@@ -1217,8 +891,9 @@ GOOD_BY_FUNCTION = {
     "dpgcore.overestimation.phase_grid": {"n_points": _v(4)},
     "dpgcore.overestimation.expected_max": {"n": _v(3)},
     "dpgcore.distributional.nstep.nstep_value": {"V": _np("np.zeros(3)")},
-    "dpgcore.distributional.nstep.nstep_categorical_targets": {
-        "rewards": _np("np.ones(4)"), "next_probs": _np("np.full((4, 5), 0.2)"), "support": _np("np.linspace(0.0, 10.0, 5)")},
+    "dpgcore.distributional.nstep.nstep_categorical_targets": {  # (T, K): rewards (3,) and the support of
+        "terminated": _np("np.zeros(3, dtype=bool)"), "truncated": _np("np.zeros(3, dtype=bool)"),  # distributional.*
+        "next_probs": _np("np.full((3, 11), 1 / 11)")},
     "dpgcore.course.grading.grade": {"sandbox": _v(False), "workdir": OMIT},
     "dpgcore.course.build.build": {"out": _ex("out_dir")},
     "dpgcore.course.cluster.grade_on_cluster": {"tasks": _v([]), "scheduler": _v("tcp://127.0.0.1:9")},
@@ -1226,6 +901,55 @@ GOOD_BY_FUNCTION = {
     "dpgcore.course.paths.*": {"given": _ex("masters")},
     "dpgcore.course.release.release_notebook": {"name": _v("00-tiny.ipynb")},
     "dpgcore.course.workspace.update": {"folder": _ex("out_dir")},
+    "dpgcore.course.site.*": {"markdown": _v("| a | $|x|$ |\n<details><summary>Hint 1</summary>x</details>"),
+                              "site": _ex("masters")},
+    "dpgcore._cluster.*": {"address": _v("tcp://127.0.0.1:9")},
+    "dpgcore.checks._base.*": {"fn": _v(lambda *args, **kwargs: 0.0), "quantity": _v("x"), "yours": _np("np.array([1.0, 2.1])"),
+                               "rtol": _v(1e-6), "mistakes": _v([]), "message": _v("failed")},
+    "dpgcore.checks.summary.summary": {"entries": _v([("0.1", 1, lambda: None)])},
+    # dpgcore.rl's building blocks
+    "dpgcore.rl.networks.mlp_init": {"sizes": _v([3, 8, 1])},
+    "dpgcore.rl.networks.actor_apply*": {"action_scale": _np("np.ones(1)"), "action_offset": _np("np.zeros(1)")},
+    "dpgcore.rl.networks.critic_apply": {
+        "params": lambda ex: __import__("dpgcore.rl.networks", fromlist=["x"]).critic_init(ex.key, 3, 1, (8,), 2)},
+    "dpgcore.rl.networks.*": {"params": _ex("params")},
+    "dpgcore.rl.replay.replay_add": {"obs": _np("np.ones(3)"), "action": _np("np.zeros(1)"), "reward": _v(1.0),
+                                     "next_obs": _np("np.ones(3)"), "terminated": _v(False), "truncated": _v(False)},
+    "dpgcore.rl.replay.replay_sample": {"shape": _v((4,))},
+    "dpgcore.rl.per.SumTree*": {"idx": _np("np.array([0, 1])"), "values": _np("np.array([1.0, 2.0])"),
+                                "u": _np("np.array([0.5])")},
+    "dpgcore.rl.per.PrioritizedSampler*": {"idx": _np("np.array([0, 1])"), "td_errors": _np("np.array([0.5, -0.2])"),
+                                           "shape": _v((4,)), "beta": _v(0.4)},
+    "dpgcore.rl.per.beta_schedule": {"step": _v(10), "total_steps": _v(100), "beta0": _v(0.4)},
+    "dpgcore.rl.per.importance_weights": {"probs": _np("np.array([0.25, 0.75])"), "n_items": _v(2), "beta": _v(0.5)},
+    "dpgcore.rl.per.weighted_td_fixed_point": {"rewards": _np("np.ones(3)"), "sample_weights": _np("np.full(3, 1 / 3)")},
+    "dpgcore.rl.nstep.nstep_batch": {"idx": _np("np.array([0, 1, 2])")},
+    "dpgcore.rl.nstep.nstep_targets": {"rewards": _np("np.ones(4)"), "next_values": _np("np.zeros(4)")},
+    "dpgcore.rl.envs.*": {"env": lambda ex: ex.make_pendulum_env(), "state": _np("np.zeros(4)")},  # its own: states are set
+    "dpgcore.rl.constraints_env.ProjectActions*": {"env": _ex("reacher_env"), "action": _np("np.zeros(2)")},
+    "dpgcore.rl.pixel_envs.PixelObservation*": {"env": _ex("pendulum_env"), "qpos": _np("np.array([0.0, 0.1])"),
+                                                "observation": _np("np.zeros(4)")},
+    "dpgcore.rl.pixel_envs.ObservationSpec": {"kind": _v("pixels")},
+    "dpgcore.rl.pixel_envs.collect_frames": {"n_frames": _v(4), "seed": _v(0)},
+    "dpgcore.rl.pixel_envs.make_observation_spec": {"obs": _v("pixels")},
+    "dpgcore.rl.vae.*": {
+        "params": lambda ex: __import__("dpgcore.rl.vae", fromlist=["x"]).vae_init(ex.key, 9, 2, hidden=4),
+        "x": _np("np.zeros((2, 9))"), "z": _np("np.zeros((2, 2))"), "eps": _np("np.zeros((2, 2))"), "obs_sigma": _v(0.1),
+        "image_size": _v(9), "latent_dim": _v(2), "frames": _np("np.zeros((4, 3, 3), dtype=np.uint8)"), "steps": _v(2),
+        "seed": _v(0), "train_features": _np("np.array([[0.0, 1], [1, 0], [1, 1], [2, 1], [0, 2], [3, 1]])"),
+        "train_targets": _np("np.arange(6.0)[:, None]"), "test_features": _np("np.array([[1.0, 2], [2, 2], [3, 0]])"),
+        "test_targets": _np("np.array([[0.0], [1], [2]])")},
+    "dpgcore.rl.values.monte_carlo_returns": {
+        "actor_np": _ex("pendulum_state", lambda s: __import__("dpgcore.rl.networks", fromlist=["x"]).host_params(s.actor)),
+        "action_scale": _np("np.full(1, 3.0)"), "action_offset": _np("np.zeros(1)"), "sim_states": _np("np.zeros((2, 4))")},
+    "dpgcore.rl.values.value_estimates": {"state": _ex("pendulum_state"), "buffer": _ex("pendulum_buf")},
+    "dpgcore.rl.lab.*": {
+        "records": _v([_RECORD]), "runs": _v({"DDPG": [_RECORD], "TD3": [_RECORD]}), "name": _v("DDPG"), "baseline": _v("DDPG"),
+        "record_a": _v(_RECORD), "record_b": _v(_RECORD), "name_a": _v("a"), "name_b": _v("b"),
+        "ax": lambda ex: __import__("matplotlib.figure", fromlist=["x"]).Figure().add_subplot(),
+        "result": _ex("reacher_result")},
+    "dpgcore.checks.rl.pixel_envs.encode_observation": {"vae_params": lambda ex: __import__("dpgcore.rl.vae", fromlist=["x"]).vae_init(
+        ex.key, __import__("dpgcore.pixels", fromlist=["x"]).HEIGHT * __import__("dpgcore.pixels", fromlist=["x"]).WIDTH, 2, hidden=8)},
 }
 
 
@@ -1263,6 +987,7 @@ ENV_CASES = {
     "dpgcore.settings.scale": ("DPGCORE_SCALE", ["nan", "inf", "-1", "0", "a", ""]),
     "dpgcore.settings.workers": ("DPGCORE_WORKERS", ["0", "-1", "1.5", "a", ""]),
     "dpgcore.settings.xla_threads": ("DPGCORE_XLA_THREADS", ["0", "-1", "1.5", "a", ""]),
+    "dpgcore.settings.grader_seed": ("DPGCORE_GRADER_SEED", ["-1", "1.5", "a", "", str(2**63)]),
 }
 
 
@@ -1351,8 +1076,6 @@ class Worker:
         # an input accepted on purpose, or one whose answer is checked, does the work: the longer limit
         deliberate = any(fnmatch.fnmatchcase(case, p) for p in DELIBERATE)
         limit = CASE_SECONDS if expect == "refuse" and not deliberate else 8 * CASE_SECONDS
-        if self.target.startswith("dpgcore.checks."):
-            limit = max(limit, CHECK_CASE_SECONDS)
         signal.setitimer(signal.ITIMER_REAL, limit)
         try:
             result = call()

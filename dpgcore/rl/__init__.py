@@ -23,6 +23,7 @@ compiled, and starts JAX's CPU backend with one compute thread (``DPGCORE_XLA_TH
 from dpgcore import _float64  # noqa: F401  (the theory's switch, global; rl stays float32 by explicit dtypes)
 from dpgcore.rl import d4pg, nstep, per  # noqa: E402, F401  (D4PG: rl.d4pg.d4pg_config, rl.per.SumTree, rl.nstep.nstep_batch)
 from dpgcore.rl.agent import (
+    ActorUpdate,
     AgentConfig,
     AgentState,
     agent_init,
@@ -41,7 +42,7 @@ from dpgcore.rl.runtime import setup
 from dpgcore.rl.sweep import Run, train_many
 
 __all__ = [
-    "AgentConfig", "AgentState", "agent_init", "ddpg_config", "td3_config", "update", "update_many", "with_student_code",
+    "ActorUpdate", "AgentConfig", "AgentState", "agent_init", "ddpg_config", "td3_config", "update", "update_many", "with_student_code",
     "SUPPORTED_ENVS", "make_env", "Batch", "ReplayBuffer", "replay_add", "replay_init", "replay_sample", "Learner",
     "TrainConfig", "TrainResult", "evaluate", "train", "train_many", "Run", "setup", "curve_band", "plot_learning_curves", "plot_value_error",
 ]

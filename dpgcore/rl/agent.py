@@ -38,18 +38,21 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 
 from dpgcore import _validate, constraints
 from dpgcore.rl import mimic
+from dpgcore.rl._doors import check_action_bounds, check_capacity, check_dims, check_hidden, check_state
 from dpgcore.rl.learner import Bound, Learner, no_sampler, no_write_back, uniform_sample
+from dpgcore.rl.mimic import ActorUpdate
 from dpgcore.rl.networks import actor_apply, actor_init, critic_apply, critic_init
 from dpgcore.rl.replay import Batch
 
 __all__ = [
     "LearnerConfig",
+    "MAX_POLICY_DELAY",
     "AgentConfig",
+    "ActorUpdate",
     "ddpg_config",
     "td3_config",
     "AgentState",
@@ -70,6 +73,8 @@ __all__ = [
 
 # which actor picks the TD target's next action (AgentConfig.target_actor)
 TARGET_ACTORS = ("target", "online")
+# the update counter (AgentState.step) is int32, so a policy delay beyond it would never come round
+MAX_POLICY_DELAY = 2**31 - 1
 
 
 # ---------------------------------------------------------------- the pieces a student writes (notebooks 06, 07, 10)
@@ -112,10 +117,10 @@ class AgentCode(NamedTuple):
     * ``clipped_double_q_target(reward, terminated, q1_next, q2_next, gamma)``: two critics (Exercise 7.1);
     * ``smoothed_target_action(next_action, eps, noise_clip, low, high)``: with ``target_noise > 0`` (Exercise 7.2;
       ``eps`` and ``noise_clip`` in environment units, ``noise_clip`` one per action dimension);
-    * ``actor_loss(actor, critic, obs, action_scale, action_offset)``: the DPG's loss, ``actor_update="dpg"`` on the
+    * ``actor_loss(actor, critic, obs, action_scale, action_offset)``: the DPG's loss, ``ActorUpdate("dpg")`` on the
       box (Exercise 6.2);
     * ``polyak_update(target, online, tau)``: every target update (Exercise 6.3);
-    * ``lmo(g, slab, radius2)``: Frank-Wolfe's linear step for one direction ``g (2,)``, ``actor_update="fw"``
+    * ``lmo(g, slab, radius2)``: Frank-Wolfe's linear step for one direction ``g (2,)``, ``ActorUpdate("fw")``
       (Exercise 10.2), applied to a batch with ``jax.vmap``.
 
     They run inside ``jax.jit``, so they must be written with ``jax.numpy``.
@@ -151,14 +156,15 @@ class LearnerConfig:
     batch_size: int = 128
 
     def __post_init__(self):
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))  # hashable: the config is a jit static
+        object.__setattr__(self, "hidden", check_hidden(self.hidden))  # a tuple of ints: hashable, the config is a jit static
         for name in ("actor_lr", "critic_lr"):  # NaN must not pass: it trains to NaN in silence
-            _validate.real(getattr(self, name), name, low=0.0, low_open=True)
-        _validate.integer(self.batch_size, "batch_size", 1)
-        if not 0.0 <= self.gamma < 1.0:
-            raise ValueError(f"gamma must lie in [0, 1), got {self.gamma}")
-        if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau must lie in (0, 1], got {self.tau}")
+            _validate.real(getattr(self, name), name, low=0.0, low_open=True, what="learning rate")
+        object.__setattr__(self, "batch_size", _validate.count(self.batch_size, "batch_size", what="transitions per update"))
+        # one update reads a batch of at least an observation, an action, a next observation, a reward and a flag
+        _validate.fits(6.0 * self.batch_size, "batch_size", self.batch_size, "one batch (at least 6 float32 per transition)",
+                       itemsize=4)
+        _validate.probability(self.gamma, "gamma", high_open=True, what="the discount")
+        _validate.probability(self.tau, "tau", low_open=True, what="the Polyak step")
 
     def optimizers(self):
         """The actor's and the critic's optax optimizers: Adam at ``actor_lr`` and ``critic_lr``."""
@@ -173,14 +179,11 @@ class AgentConfig(LearnerConfig):
     policy_delay: int = 1
     target_noise: float = 0.0
     target_noise_clip: float = 0.5
-    # the fourth switch (notebooks 09, 10: dpgcore.rl.mimic): "dpg", "mimic" (search step mimic_eta, mimic_steps
-    # regression steps) or "fw" (Frank-Wolfe targets, step fw_alpha, the same regression); actor_eps is the actor's Adam
-    # epsilon; action_set "reacher" puts a projection layer on the actor
-    actor_update: str = "dpg"
-    mimic_eta: float = 0.1
-    mimic_steps: int = 1
-    fw_alpha: float = 0.05
-    actor_eps: float = 1e-8
+    # the fourth switch (notebooks 09, 10: dpgcore.rl.mimic): how the actor learns, the DPG, Search & Mimic or
+    # Frank-Wolfe, with its step sizes and the actor's Adam epsilon, in one record: ActorUpdate("mimic", eta=0.05)
+    actor_update: ActorUpdate = ActorUpdate()
+    # the policy's output layer: "box" (tanh into the bounds) or "reacher", a projection onto the Reacher set, which the
+    # critic's target and every kind of actor update see
     action_set: str = "box"
     # the TD target's next action: "target" (DDPG, TD3) or "online", the current actor (Double DQN's idea carried over,
     # "DDQN-AC" in Fujimoto et al. 2018, section 4.2, equation 8; notebook 07)
@@ -190,23 +193,16 @@ class AgentConfig(LearnerConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        for name in ("target_noise", "target_noise_clip", "actor_eps"):
-            _validate.real(getattr(self, name), name, low=0.0)
-        if self.policy_delay < 1:
-            raise ValueError(f"policy_delay must be >= 1, got {self.policy_delay}")
-        if self.target_noise < 0:
-            raise ValueError(f"target_noise must be >= 0, got {self.target_noise}")
-        if self.target_actor not in TARGET_ACTORS:
-            raise ValueError(f"target_actor must be one of {TARGET_ACTORS}, got {self.target_actor!r}")
-        if self.actor_update not in mimic.ACTOR_UPDATES or self.action_set not in mimic.ACTION_SETS:
-            raise ValueError(f"actor_update must be one of {mimic.ACTOR_UPDATES} and action_set one of {mimic.ACTION_SETS}, "
-                             f"got {self.actor_update!r} and {self.action_set!r}")
-        if self.actor_update == "fw" and (self.action_set != "reacher" or not 0 < self.fw_alpha <= 1):
-            raise ValueError(f"actor_update 'fw' needs action_set 'reacher' (a set with a linear maximisation oracle) and "
-                             f"0 < fw_alpha <= 1, got {self.action_set!r} and {self.fw_alpha!r}")
-        if not (self.mimic_eta > 0 and self.mimic_steps >= 1 and self.actor_eps >= 0):
-            raise ValueError(f"need mimic_eta > 0, mimic_steps >= 1 and actor_eps >= 0, got {self.mimic_eta}, {self.mimic_steps}, "
-                             f"{self.actor_eps}")
+        object.__setattr__(self, "clipped_double_q", _validate.boolean(self.clipped_double_q, "clipped_double_q"))
+        object.__setattr__(self, "policy_delay", _validate.integer(self.policy_delay, "policy_delay", 1, MAX_POLICY_DELAY))
+        _validate.real(self.target_noise, "target_noise", low=0.0, what="standard deviation, in units of the action scale")
+        _validate.real(self.target_noise_clip, "target_noise_clip", low=0.0, what="clip, in units of the action scale")
+        _validate.choice(self.target_actor, "target_actor", TARGET_ACTORS)
+        mimic.check_actor_update(self.actor_update)
+        _validate.choice(self.action_set, "action_set", mimic.ACTION_SETS)
+        if self.actor_update.kind == "fw" and self.action_set != "reacher":
+            raise ValueError(f"actor_update kind 'fw' needs action_set 'reacher' (a set with a linear maximisation oracle), "
+                             f"got action_set {self.action_set!r}")
         _check_code(self)  # the pieces, once the switches that say which of them run are known to be valid
 
     @property
@@ -222,15 +218,15 @@ class AgentConfig(LearnerConfig):
         return dict(self.__dict__)
 
     def optimizers(self):
-        """Adam for the actor (with epsilon ``actor_eps``: notebooks 09 and 10) and for the critic."""
-        return optax.adam(self.actor_lr, eps=self.actor_eps), optax.adam(self.critic_lr)
+        """Adam for the actor (with epsilon ``actor_update.adam_eps``: notebooks 09 and 10) and for the critic."""
+        return optax.adam(self.actor_lr, eps=self.actor_update.adam_eps), optax.adam(self.critic_lr)
 
     def learner(self, capacity: int) -> Learner:
         """DDPG or TD3 (with its switches) as :func:`dpgcore.rl.train` runs it: one environment, uniform replay
         of ``capacity`` transitions, :func:`update_many` on each chunk."""
-        _validate.integer(capacity, "capacity", 1)
+        capacity = check_capacity(capacity)
         return Learner("td3" if self.clipped_double_q else "ddpg", Bound(_agent_init, self), Bound(update_many, self),
-                       Bound(uniform_sample, self), Bound(no_write_back, self), Bound(no_sampler, self), 1, int(capacity))
+                       Bound(uniform_sample, self), Bound(no_write_back, self), Bound(no_sampler, self), 1, capacity)
 
 
 def ddpg_config(**overrides) -> AgentConfig:
@@ -250,7 +246,7 @@ def with_student_code(config: AgentConfig, **functions) -> AgentConfig:
     ``clipped_double_q_target``, ``smoothed_target_action``, ``actor_loss``, ``polyak_update``, ``lmo``. The
     result is ``replace(config, code=config.code._replace(**functions))``, checked once: every keyword a function
     that this config calls (``td_target`` needs one critic, ``clipped_double_q_target`` two, ``smoothed_target_action``
-    ``target_noise > 0``, ``actor_loss`` the DPG on the box, ``lmo`` ``actor_update="fw"``).
+    ``target_noise > 0``, ``actor_loss`` the DPG on the box, ``lmo`` ``ActorUpdate("fw")``).
 
     The functions run inside ``jax.jit``, so they must use ``jax.numpy``. The library computes every piece through
     these same functions, so a student's function with the library's formula, in the same order, compiles to the
@@ -261,6 +257,7 @@ def with_student_code(config: AgentConfig, **functions) -> AgentConfig:
     Raises:
       ValueError: an unknown name, something that is not a function, or a piece this config does not call.
     """
+    _validate.instance(config, "config", AgentConfig, how="rl.ddpg_config() or rl.td3_config()")
     unknown = sorted(set(functions) - set(STUDENT_CODE))
     if unknown:
         raise ValueError(f"with_student_code takes {', '.join(STUDENT_CODE)}; got {', '.join(unknown)}")
@@ -275,16 +272,17 @@ def _check_code(config: AgentConfig) -> None:
     for name, fn in zip(STUDENT_CODE, config.code):
         if not callable(fn):
             raise ValueError(f"{name} must be a function ({name}(...) with Exercise {_EXERCISE[name]}'s signature), got {fn!r}")
+    kind = config.actor_update.kind
     unused = {"td_target": "it has two critics: clipped_double_q_target computes its target",
               "clipped_double_q_target": "it has one critic: td_target computes its target",
               "smoothed_target_action": "target_noise is 0",
-              "actor_loss": (f"its actor learns by {config.actor_update!r}, not the DPG" if config.actor_update != "dpg" else
+              "actor_loss": (f"its actor learns by {kind!r}, not the DPG" if kind != "dpg" else
                              "its actor has a projection layer (action_set 'reacher'): the loss is mimic.projected_actor_loss"),
-              "lmo": f"its actor learns by {config.actor_update!r}; the linear step is Frank-Wolfe's (actor_update 'fw')"}
+              "lmo": f"its actor learns by {kind!r}; the linear step is Frank-Wolfe's (ActorUpdate('fw'))"}
     calls = {"td_target": config.n_critics == 1, "clipped_double_q_target": config.n_critics == 2,
              "smoothed_target_action": config.target_noise > 0,
-             "actor_loss": config.actor_update == "dpg" and config.action_set == "box",
-             "polyak_update": True, "lmo": config.actor_update == "fw"}
+             "actor_loss": kind == "dpg" and config.action_set == "box",
+             "polyak_update": True, "lmo": kind == "fw"}
     for name in _student_pieces(config):
         if not calls[name]:
             raise ValueError(f"{name} is not used by this config ({unused[name]}); leave it out, or give it to a config "
@@ -335,17 +333,16 @@ class AgentState(NamedTuple):
 
 
 def agent_init(key, obs_dim: int, action_dim: int, action_low, action_high, config: AgentConfig) -> AgentState:
-    """Fresh networks (float32), identical targets, Adam states."""
+    """Fresh networks (float32), identical targets, Adam states.
+
+    Raises:
+      ValueError: naming the argument: a key that is not a ``jax.random`` key, sizes that are not integers >= 1 (or
+      networks past the memory budget), bounds that are not finite arrays of shape ``(action_dim,)`` with
+      ``action_high > action_low``, or a config that is not an :class:`AgentConfig`.
+    """
+    key, obs_dim, action_dim = check_dims(key, obs_dim, action_dim, config, AgentConfig, "rl.ddpg_config() or rl.td3_config()")
     low, high = check_action_bounds(action_low, action_high, action_dim)
     return _agent_init(key, obs_dim, action_dim, jnp.asarray((high - low) / 2), jnp.asarray((high + low) / 2), config)
-
-
-def check_action_bounds(action_low, action_high, action_dim: int):
-    """``(low, high)`` as float32 arrays; ValueError unless both are finite, of shape ``(action_dim,)``, with high > low."""
-    low, high = np.asarray(action_low, np.float32), np.asarray(action_high, np.float32)
-    if low.shape != (action_dim,) or high.shape != (action_dim,) or not np.all(np.isfinite(low) & np.isfinite(high)) or not np.all(high > low):
-        raise ValueError(f"action bounds must be finite with high > low, shape ({action_dim},), got {low} and {high}")
-    return low, high
 
 
 @functools.partial(jax.jit, static_argnums=(1, 2, 5))
@@ -368,7 +365,18 @@ def batch_td_target(state: AgentState, batch: Batch, key, config: AgentConfig) -
     The next action comes from the target actor (``target_actor="online"``: the current one), smoothed by
     ``code.smoothed_target_action`` when ``target_noise > 0``; the target is ``code.td_target`` (one critic) or
     ``code.clipped_double_q_target`` (two).
+
+    Raises:
+      ValueError: ``state``, ``batch`` or ``config`` not an :class:`AgentState`, a :class:`~dpgcore.rl.replay.Batch`, an
+      :class:`AgentConfig` (checked by type only, so the function also runs under ``jax.jit``).
     """
+    check_state(state)
+    _validate.instance(config, "config", AgentConfig, how="rl.ddpg_config() or rl.td3_config()")
+    _validate.instance(batch, "batch", Batch, how="rl.replay_sample(buffer, rng, (batch_size,))")
+    return _batch_td_target(state, batch, key, config)
+
+
+def _batch_td_target(state: AgentState, batch: Batch, key, config: AgentConfig) -> jax.Array:
     next_actor = state.actor if config.target_actor == "online" else state.actor_target
     next_action = actor_apply(next_actor, batch.next_obs, state.action_scale, state.action_offset)
     if config.target_noise > 0:  # target policy smoothing, in environment units: eps and the clip scaled by the half-range
@@ -404,14 +412,14 @@ def update(state: AgentState, batch: Batch, key, config: AgentConfig):
 
 def _update(state: AgentState, batch: Batch, key, config: AgentConfig):
     actor_opt, critic_opt = config.optimizers()
-    target = batch_td_target(state, batch, key, config)
+    target = _batch_td_target(state, batch, key, config)
     (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic, batch, target)
     c_updates, critic_opt_state = critic_opt.update(c_grads, state.critic_opt, state.critic)
     critic = optax.apply_updates(state.critic, c_updates)
     state = state._replace(critic=critic, critic_opt=critic_opt_state, step=state.step + 1)
 
     def actor_step(s: AgentState):
-        if config.actor_update in ("mimic", "fw"):
+        if config.actor_update.kind in ("mimic", "fw"):
             actor, actor_opt_state, a_loss = mimic.mimic_actor_step(s, batch.obs, config, actor_opt)
         else:
             a_loss, a_grads = _actor_value_and_grad(s, batch.obs, config)

@@ -9,7 +9,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from dpgcore import _files, _validate
-from dpgcore.rl.agent import ddpg_config, td3_config
+from dpgcore.rl.agent import ActorUpdate, ddpg_config, td3_config
+from dpgcore.rl.envs import SUPPORTED_ENVS
 from dpgcore.rl.loop import TrainConfig, train
 from dpgcore.rl.runtime import setup
 
@@ -19,30 +20,32 @@ __all__ = ["train_command"]
 def train_command(args) -> int:
     """``dpg-course train``: one run, curve printed, record saved as JSON.
 
-    The output path is checked before training and the record written atomically, so a failed write never
-    replaces an earlier record with a truncated one.
+    The environment and the agent are checked first, then the output path, both before training; the record is
+    written atomically, so a failed write never replaces an earlier record with a truncated one.
     """
     setup()  # before anything computes: XLA's thread pool is made once per process (dpgcore.rl.runtime)
     _validate.seed(args.seed, "--seed")
     _validate.integer(args.steps, "--steps", 1)
     obs = args.obs
-    out = _files.writable_file(
-        Path(args.out or f"runs/{args.algo}-{args.env}{'' if obs == 'state' else '-' + obs}-{args.seed}.json"), "--out")
+    if args.env not in SUPPORTED_ENVS:  # before --out is looked at: the run is refused whatever the output
+        raise ValueError(f"--env: unknown environment {args.env!r}; the course supports {', '.join(SUPPORTED_ENVS)}")
     if args.algo == "d4pg":  # the same loop with D4PG's learner: categorical critic, n-step targets, prioritized replay
         from dpgcore.rl.d4pg import d4pg_config
 
         agent = d4pg_config(args.env)  # a ValueError for an environment without a known return support
     else:
-        agent = td3_config() if args.algo == "td3" else ddpg_config()
-        if args.actor_update == "mimic":  # the fourth switch (notebook 09)
-            agent = replace(agent, actor_update="mimic", mimic_eta=args.mimic_eta, mimic_steps=args.mimic_steps)
-        if args.env == "ConstrainedReacher-v5":  # the actor's projection layer onto the set the environment enforces
-            agent = replace(agent, action_set="reacher")
-        if args.actor_update == "fw":  # FWPO (notebook 10): needs the Reacher set's linear maximisation oracle
-            if args.env != "ConstrainedReacher-v5":
-                raise ValueError(f"--actor-update fw needs --env ConstrainedReacher-v5 (a set with a linear maximisation "
-                                 f"oracle), got {args.env!r}")
-            agent = replace(agent, action_set="reacher", actor_update="fw", fw_alpha=args.fw_alpha, mimic_steps=args.mimic_steps)
+        # the fourth switch (notebooks 09 and 10): each kind takes the flags it reads
+        kind = args.actor_update
+        how = (ActorUpdate("mimic", eta=args.mimic_eta, steps=args.mimic_steps) if kind == "mimic" else
+               ActorUpdate("fw", alpha=args.fw_alpha, steps=args.mimic_steps) if kind == "fw" else ActorUpdate())
+        if how.kind == "fw" and args.env != "ConstrainedReacher-v5":  # FWPO needs the Reacher set's linear maximisation oracle
+            raise ValueError(f"--actor-update fw needs --env ConstrainedReacher-v5 (a set with a linear maximisation "
+                             f"oracle), got {args.env!r}")
+        # on ConstrainedReacher-v5 the actor's projection layer onto the set the environment enforces
+        action_set = "reacher" if args.env == "ConstrainedReacher-v5" else "box"
+        agent = replace(td3_config() if args.algo == "td3" else ddpg_config(), actor_update=how, action_set=action_set)
+    out = _files.writable_file(
+        Path(args.out or f"runs/{args.algo}-{args.env}{'' if obs == 'state' else '-' + obs}-{args.seed}.json"), "--out")
     eval_every = args.eval_every or max(1, min(2_500, args.steps // 10))
     config = TrainConfig(total_steps=args.steps, eval_every=eval_every, solve_threshold=args.threshold,
                          stop_at_threshold=bool(args.stop_at_threshold))

@@ -38,7 +38,8 @@ import numpy as np
 import optax
 
 from dpgcore import _validate
-from dpgcore.rl.agent import AgentState, LearnerConfig, check_action_bounds, polyak_update
+from dpgcore.rl._doors import as_float32, check_action_bounds, check_capacity, check_dims, check_state
+from dpgcore.rl.agent import AgentState, LearnerConfig, polyak_update
 from dpgcore.rl.learner import Bound, Learner
 from dpgcore.rl.networks import actor_apply, actor_init, mlp_apply, mlp_init
 from dpgcore.rl.nstep import NStepBatch, nstep_batch
@@ -54,6 +55,8 @@ __all__ = [
 # InvertedDoublePendulum at most about 9.4 per step (10 alive bonus minus penalties), so about [-10, 950];
 # Pendulum pays between -16.3 and 0 per step, so [-1650, 0].
 SUPPORTS = {"InvertedPendulum-v5": (0.0, 100.0), "InvertedDoublePendulum-v5": (-10.0, 950.0), "Pendulum-v1": (-1650.0, 0.0)}
+# lockstep actors at most: each is an environment stepped in this one process (the paper's 32-64 run on other machines)
+MAX_ACTORS = 256
 
 
 @dataclass(frozen=True)
@@ -73,13 +76,23 @@ class D4PGConfig(LearnerConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if not (np.isfinite(self.v_min) and np.isfinite(self.v_max) and self.v_max > self.v_min):
-            raise ValueError(f"the support needs finite v_min < v_max, got [{self.v_min}, {self.v_max}]")
-        for name in ("n_atoms", "n_step", "n_actors"):
-            if getattr(self, name) < (2 if name == "n_atoms" else 1):
-                raise ValueError(f"{name} must be >= {2 if name == 'n_atoms' else 1}, got {getattr(self, name)}")
-        if not (0.0 <= self.alpha <= 1.0 and 0.0 <= self.beta0 <= 1.0):
-            raise ValueError(f"alpha and beta0 must lie in [0, 1], got {self.alpha} and {self.beta0}")
+        v_min = _validate.real(self.v_min, "v_min", what="the support's lowest return")
+        v_max = _validate.real(self.v_max, "v_max", what="the support's highest return")
+        if not v_max > v_min:
+            raise ValueError(f"v_max must exceed v_min (the support needs finite v_min < v_max), got [{v_min}, {v_max}]")
+        object.__setattr__(self, "n_atoms", _validate.integer(self.n_atoms, "n_atoms", 2))
+        object.__setattr__(self, "n_step", _validate.count(self.n_step, "n_step", what="rewards summed per target"))
+        object.__setattr__(self, "n_actors", _validate.integer(self.n_actors, "n_actors", 1, MAX_ACTORS))
+        # one update holds a batch of projected targets (batch_size, n_atoms) and windows (batch_size, n_step)
+        _validate.fits(3.0 * self.batch_size * self.n_atoms, "n_atoms", self.n_atoms,
+                       f"the projected targets of one batch of {self.batch_size} (float32)", itemsize=4)
+        _validate.fits(4.0 * self.batch_size * self.n_step, "n_step", self.n_step,
+                       f"the n-step windows of one batch of {self.batch_size} (float32)", itemsize=4)
+        object.__setattr__(self, "prioritized", _validate.boolean(self.prioritized, "prioritized"))
+        _validate.probability(self.alpha, "alpha", what="the priority exponent; 0 is uniform sampling")
+        _validate.probability(self.beta0, "beta0", what="the importance-weight exponent at the start")
+        _validate.real(self.priority_eps, "priority_eps", low=0.0, low_open=True, what="priority offset",
+                       fix="so no transition gets probability 0")
 
     @property
     def support(self) -> jax.Array:
@@ -90,12 +103,12 @@ class D4PGConfig(LearnerConfig):
         transitions rounded up to a multiple of them, n-step windows drawn by priority (or uniformly), the new
         priorities written back after each chunk (so sampling uses priorities one chunk stale), and the target
         mass clipped off the support recorded at each evaluation (``clipped_mass``)."""
-        _validate.integer(capacity, "capacity", 1)
+        capacity = check_capacity(capacity)
         K = self.n_actors
         return Learner("d4pg", Bound(_d4pg_init, self), Bound(_learner_update_many, self), Bound(_sample, self),
-                       Bound(_write_back, self), Bound(_sampler_init, self), K, K * math.ceil(int(capacity) / K),
+                       Bound(_write_back, self), Bound(_sampler_init, self), K, K * math.ceil(capacity / K),
                        host_metrics=("priority", "clipped_mass"), record_metrics=("clipped_mass",),
-                       policy_value=Bound(policy_value, self))
+                       policy_value=Bound(_policy_value, self))
 
 
 def d4pg_config(env_id: str, **overrides) -> D4PGConfig:
@@ -104,8 +117,9 @@ def d4pg_config(env_id: str, **overrides) -> D4PGConfig:
     Raises:
       ValueError: for an environment without a known support (pass ``v_min`` and ``v_max`` then).
     """
+    _validate.string(env_id, "env_id", empty=False, what="a Gymnasium environment id")
     if env_id not in SUPPORTS and not {"v_min", "v_max"} <= set(overrides):
-        raise ValueError(f"no return support known for {env_id!r}; pass v_min and v_max, or use one of {', '.join(SUPPORTS)}")
+        raise ValueError(f"no return support known for {env_id!r} (env_id); pass v_min and v_max, or use one of {', '.join(SUPPORTS)}")
     v_min, v_max = SUPPORTS.get(env_id, (overrides.get("v_min"), overrides.get("v_max")))
     return replace(D4PGConfig(v_min=v_min, v_max=v_max), **overrides)
 
@@ -121,9 +135,13 @@ def _d4pg_init(key, obs_dim, action_dim, action_scale, action_offset, config: D4
 
 
 def d4pg_init(key, obs_dim: int, action_dim: int, action_low, action_high, config: D4PGConfig) -> AgentState:
-    """Fresh float32 actor and categorical critic (``n_atoms`` logits), identical targets, Adam states."""
-    low, high = np.asarray(action_low, np.float32), np.asarray(action_high, np.float32)
-    check_action_bounds(low, high, action_dim)
+    """Fresh float32 actor and categorical critic (``n_atoms`` logits), identical targets, Adam states.
+
+    Raises:
+      ValueError: naming the argument, as :func:`dpgcore.rl.agent.agent_init` does; ``config`` must be a :class:`D4PGConfig`.
+    """
+    key, obs_dim, action_dim = check_dims(key, obs_dim, action_dim, config, D4PGConfig, _HOW)
+    low, high = check_action_bounds(action_low, action_high, action_dim)
     return _d4pg_init(key, obs_dim, action_dim, jnp.asarray((high - low) / 2), jnp.asarray((high + low) / 2), config)
 
 
@@ -132,7 +150,40 @@ def _logits(critic, obs, action):
 
 
 def critic_distribution(state: AgentState, obs, action, config: D4PGConfig) -> jax.Array:
-    """The online critic's probabilities ``(..., n_atoms)`` on ``config.support``."""
+    """The online critic's probabilities ``(N, n_atoms)`` on ``config.support``, for ``obs (N, obs_dim)`` and
+    ``action (N, action_dim)``.
+
+    Raises:
+      ValueError: ``state`` not a D4PG agent's state for ``config``, or ``obs``, ``action`` not finite arrays of
+      those shapes.
+    """
+    obs, action = _check_agent_inputs(state, config, obs, action, with_action=True)
+    return _critic_distribution(state, obs, action, config)
+
+
+_HOW = "rl.d4pg.d4pg_config(env_id)"
+
+
+def _check_agent_inputs(state, config, obs, action=(), with_action: bool = False):
+    """The doors of :func:`critic_distribution` and :func:`policy_value`: a D4PG state and config, finite inputs of
+    the agent's shapes (known from its networks); the arrays as float32."""
+    check_state(state)
+    _validate.instance(config, "config", D4PGConfig, how=_HOW)
+    W0 = state.critic[0][0] if state.critic and len(state.critic[0]) == 2 else None
+    W_last = state.critic[-1][0] if W0 is not None else None
+    if W0 is None or np.ndim(W0) != 2 or np.shape(W_last)[-1] != config.n_atoms:
+        raise ValueError(f"state must be a D4PG agent's state with a categorical critic of {config.n_atoms} atoms "
+                         "(from rl.d4pg.d4pg_init with this config, or a D4PG run's TrainResult)")
+    action_dim = int(np.shape(state.actor[-1][0])[-1])
+    obs_dim = int(np.shape(W0)[0]) - action_dim
+    obs = as_float32(_validate.array(obs, "obs", shape=(_validate.ANY, obs_dim), shape_text="(N, obs_dim)"), "obs")
+    if with_action:
+        action = _validate.array(action, "action", shape=(obs.shape[0], action_dim), shape_text="(N, action_dim)")
+        action = as_float32(action, "action")
+    return obs, action
+
+
+def _critic_distribution(state: AgentState, obs, action, config: D4PGConfig) -> jax.Array:
     return jax.nn.softmax(_logits(state.critic, jnp.asarray(obs, jnp.float32), jnp.asarray(action, jnp.float32)), axis=-1)
 
 
@@ -143,7 +194,25 @@ def project_to_support(atoms, probs, support):
     :math:`l = \min(\lfloor b\rfloor, K - 2)` the mass :math:`(l + 1 - b)p` and :math:`l + 1` the mass :math:`(b - l)p`: the
     triangle kernel's two non-zero weights, so an atom on a grid point keeps all its mass (:math:`b = l`), unlike
     floor/ceil. Two scatters of ``B J`` entries instead of a dense ``(B, J, K)`` kernel: about 5 times faster on a CPU.
+
+    Raises:
+      ValueError: ``atoms`` and ``probs`` not finite arrays of one shape ``(B, J)``, or ``support`` not a finite,
+      increasing, evenly spaced ``(K,)`` with K >= 2 (concrete arrays only: under ``jax.jit`` nothing is checked).
     """
+    if any(_validate._is_tracer(x) for x in (atoms, probs, support)):  # under jax.jit: traced as it stands
+        return _project_to_support(atoms, probs, support)
+    shape = _validate.array(atoms, "atoms", ndim=2, shape_text="(B, J)").shape
+    _validate.array(probs, "probs", shape=shape, shape_text="(B, J), the shape of atoms")
+    z = _validate.array(support, "support", ndim=1, shape_text="(K,)")
+    gaps = np.diff(z)
+    if z.shape[0] < 2 or not np.all(gaps > 0) or not np.allclose(gaps, gaps[0], rtol=1e-4):
+        span = f" from {z.min():.6g} to {z.max():.6g}" if z.size else ""
+        raise ValueError(f"support must be an increasing, evenly spaced grid of K >= 2 atoms, got {z.size} atoms{span} "
+                         f"that are not")
+    return _project_to_support(jnp.asarray(atoms), jnp.asarray(probs), jnp.asarray(support))  # in the dtypes given
+
+
+def _project_to_support(atoms, probs, support):
     K = support.shape[0]
     v_min, v_max = support[0], support[-1]
     b = (jnp.clip(atoms, v_min, v_max) - v_min) / ((v_max - v_min) / (K - 1))
@@ -156,12 +225,24 @@ def project_to_support(atoms, probs, support):
 
 
 def categorical_target(state: AgentState, batch: NStepBatch, config: D4PGConfig):
-    """The projected n-step target ``(B, n_atoms)`` (no gradient) and the target mass clipped off the support ``(B,)``."""
+    """The projected n-step target ``(B, n_atoms)`` (no gradient) and the target mass clipped off the support ``(B,)``.
+
+    Raises:
+      ValueError: ``state``, ``batch`` or ``config`` not an agent state, a :class:`~dpgcore.rl.nstep.NStepBatch`
+      (:func:`dpgcore.rl.nstep.nstep_batch`), a :class:`D4PGConfig` (checked by type only: it also runs under ``jax.jit``).
+    """
+    check_state(state)
+    _validate.instance(config, "config", D4PGConfig, how=_HOW)
+    _validate.instance(batch, "batch", NStepBatch, how="rl.nstep.nstep_batch(buffer, idx, n_step, gamma)")
+    return _categorical_target(state, batch, config)
+
+
+def _categorical_target(state: AgentState, batch: NStepBatch, config: D4PGConfig):
     support = config.support
     next_action = actor_apply(state.actor_target, batch.next_obs, state.action_scale, state.action_offset)
     p_next = jax.nn.softmax(_logits(state.critic_target, batch.next_obs, next_action), axis=-1)
     atoms = batch.reward[..., None] + batch.discount[..., None] * support
-    target = project_to_support(atoms, p_next, support)
+    target = _project_to_support(atoms, p_next, support)
     clipped = jnp.sum(p_next * ((atoms < config.v_min) | (atoms > config.v_max)), axis=-1)
     return jax.lax.stop_gradient(target), clipped
 
@@ -213,9 +294,19 @@ def d4pg_update_many(state: AgentState, batches: NStepBatch, config: D4PGConfig)
 
 
 def policy_value(state: AgentState, obs, config: D4PGConfig) -> jax.Array:
-    """The critic's mean return at ``(obs, mu(obs))``, ``(N,)``: what the Monte Carlo returns estimate."""
+    """The critic's mean return at ``(obs, mu(obs))``, ``(N,)``: what the Monte Carlo returns estimate.
+
+    Raises:
+      ValueError: as :func:`critic_distribution`.
+    """
+    obs, _ = _check_agent_inputs(state, config, obs)
+    return _policy_value(state, jnp.asarray(obs), config)
+
+
+def _policy_value(state: AgentState, obs, config: D4PGConfig) -> jax.Array:
+    """:func:`policy_value` without the door: the learner's ``policy_value``, traced by the loop's value estimates."""
     action = actor_apply(state.actor, obs, state.action_scale, state.action_offset)
-    return critic_distribution(state, obs, action, config) @ config.support
+    return _critic_distribution(state, obs, action, config) @ config.support
 
 
 def _learner_update_many(state: AgentState, batches: NStepBatch, key, config: D4PGConfig):

@@ -19,6 +19,8 @@ import functools
 import gymnasium as gym
 import numpy as np
 
+from dpgcore import _validate
+
 __all__ = ["SUPPORTED_ENVS", "SOLVED_AT", "make_env", "sim_state", "set_sim_state", "observe"]
 
 SUPPORTED_ENVS = ("InvertedPendulum-v5", "InvertedDoublePendulum-v5", "Pendulum-v1", "Reacher-v5", "ConstrainedReacher-v5")
@@ -38,8 +40,10 @@ def make_env(env_id: str, **kwargs) -> gym.Env:
       ValueError: for an id Gymnasium does not know (naming the supported ones)
         or an environment whose actions are not a Box.
     """
+    _validate.string(env_id, "env_id", empty=False, what="a Gymnasium environment id")
     if env_id not in gym.registry:
-        raise ValueError(f"unknown environment {env_id!r}; the course supports {', '.join(SUPPORTED_ENVS)}")
+        raise ValueError(f"unknown environment {env_id!r}; the course supports {', '.join(SUPPORTED_ENVS)} "
+                         "(env_id must be an id Gymnasium has registered)")
     env = gym.make(env_id, **kwargs)
     if hasattr(env.unwrapped, "model"):
         _drop_profiling_timer()
@@ -68,7 +72,7 @@ def _drop_profiling_timer() -> None:
 
 def sim_state(env: gym.Env) -> np.ndarray | None:
     """The full simulator state (qpos, qvel for MuJoCo; (theta, theta_dot) for Pendulum), or None if unknown."""
-    base = env.unwrapped
+    base = _env(env).unwrapped
     if hasattr(base, "data") and hasattr(base.data, "qpos"):
         return np.concatenate([base.data.qpos, base.data.qvel]).copy()
     if getattr(base, "state", None) is not None:
@@ -82,17 +86,32 @@ def sim_state_dim(env: gym.Env) -> int:
 
 
 def set_sim_state(env: gym.Env, state: np.ndarray) -> None:
-    """Put the simulator in ``state`` (as returned by :func:`sim_state`)."""
-    base = env.unwrapped
+    """Put the simulator in ``state`` (as returned by :func:`sim_state`).
+
+    Raises:
+      ValueError: ``env`` not a Gymnasium environment, or ``state`` not a finite array of the simulator's state size.
+    """
+    base = _env(env).unwrapped
     if hasattr(base, "data") and hasattr(base.data, "qpos"):
-        nq = base.model.nq
+        nq, nv = base.model.nq, base.model.nv
+        state = _validate.array(state, "state", shape=(nq + nv,), shape_text="(nq + nv,), qpos then qvel")
         base.set_state(state[:nq], state[nq:])
     elif hasattr(base, "state"):
-        base.state = np.asarray(state, dtype=np.float64).copy()
+        size = None if getattr(base, "state", None) is None else np.shape(base.state)
+        state = _validate.array(state, "state", shape=size, ndim=1, shape_text="the state sim_state returns")
+        base.state = state.copy()
     else:
         raise ValueError(f"{env.spec.id if env.spec else env}: cannot set the simulator state")
 
 
 def observe(env: gym.Env) -> np.ndarray:
     """The observation of the current simulator state."""
-    return np.asarray(env.unwrapped._get_obs(), dtype=np.float32)
+    base = _env(env).unwrapped
+    if not hasattr(base, "_get_obs"):
+        raise ValueError(f"env must compute its observation from its simulator state (a MuJoCo or Pendulum environment), "
+                         f"got {_validate.show(env)}")
+    return np.asarray(base._get_obs(), dtype=np.float32)
+
+
+def _env(env) -> gym.Env:
+    return _validate.instance(env, "env", gym.Env, "from make_env")

@@ -25,6 +25,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from dpgcore import _validate
 from dpgcore.rl.replay import ReplayBuffer, replay_sample
 
 __all__ = ["Learner", "Bound", "uniform_sample", "no_sampler", "no_write_back"]
@@ -40,6 +41,9 @@ class Bound:
 
     fn: Callable
     config: Any
+
+    def __post_init__(self):
+        _validate.callable_(self.fn, "fn", "fn(*args, config), one of the learner's functions")
 
     def __call__(self, *args):
         return self.fn(*args, self.config)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import functools
 import os
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, is_dataclass
 from typing import NamedTuple
 
 import jax
@@ -20,9 +20,10 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from dpgcore import _validate, noise
+from dpgcore import _validate
 from dpgcore.rl import compile_cache
-from dpgcore.rl.agent import check_action_bounds
+from dpgcore.rl._doors import check_action_bounds, check_env_id
+from dpgcore.rl._exploration import EXPLORATION, Exploration
 from dpgcore.rl.envs import SOLVED_AT, make_env, sim_state, sim_state_dim
 from dpgcore.rl.learner import Learner
 from dpgcore.rl.networks import actor_apply_numpy, host_params
@@ -32,8 +33,15 @@ from dpgcore.rl.values import value_estimates
 
 __all__ = ["TrainConfig", "TrainResult", "train", "evaluate", "EXPLORATION"]
 
-EXPLORATION = ("gaussian", "ou", "param")
 REPLAY_ACTIONS = ("executed", "sent")
+# Environments a run keeps open from start to end: each evaluation episode and each Monte Carlo value state is one
+# (a MuJoCo environment holds its model and data), so their numbers are limits, not only work
+MAX_ENVS = 1000
+# steps of one Monte Carlo rollout at most (the course's environments end theirs by 1000)
+MAX_VALUE_HORIZON = 100_000
+# float32 numbers a transition holds in the replay buffer at the least: observation, action, next observation, reward
+# and the two flags (obs_dim, action_dim >= 1)
+_MIN_FLOATS = 6
 
 
 @dataclass(frozen=True)
@@ -78,18 +86,29 @@ class TrainConfig:
     replay_action: str = "executed"
 
     def __post_init__(self):
-        if self.replay_action not in REPLAY_ACTIONS:
-            raise ValueError(f"replay_action must be one of {REPLAY_ACTIONS}, got {self.replay_action!r}")
-        if self.exploration not in EXPLORATION:
-            raise ValueError(f"exploration must be one of {EXPLORATION}, got {self.exploration!r}")
-        for name in ("total_steps", "chunk", "eval_every", "eval_episodes"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.warmup_steps < 0:
-            raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
-        _validate.real(self.exploration_sigma, "exploration_sigma", low=0.0)
-        if self.solve_threshold is not None and not np.isfinite(self.solve_threshold):
-            raise ValueError(f"solve_threshold must be a finite return or None, got {self.solve_threshold}")
+        _validate.choice(self.replay_action, "replay_action", REPLAY_ACTIONS)
+        _validate.choice(self.exploration, "exploration", EXPLORATION)
+        counts = {"total_steps": "environment steps", "chunk": "updates fused per call", "eval_every": "env steps between evaluations"}
+        for name, what in counts.items():
+            object.__setattr__(self, name, _validate.count(getattr(self, name), name, what=what))
+        object.__setattr__(self, "eval_episodes", _validate.integer(self.eval_episodes, "eval_episodes", 1, MAX_ENVS))
+        object.__setattr__(self, "warmup_steps", _validate.count(self.warmup_steps, "warmup_steps", 0, what="random actions first"))
+        object.__setattr__(self, "value_states", _validate.integer(self.value_states, "value_states", 0, MAX_ENVS))
+        object.__setattr__(self, "value_horizon", _validate.integer(self.value_horizon, "value_horizon", 1, MAX_VALUE_HORIZON))
+        if self.buffer_size is not None:
+            object.__setattr__(self, "buffer_size", _validate.count(self.buffer_size, "buffer_size", what="replay capacity"))
+        # priced before anything is made (exactly, with the environment's sizes, in train): the replay buffer, which
+        # holds every transition when buffer_size is None, and one chunk's batches
+        name = "total_steps" if self.buffer_size is None else "buffer_size"
+        _validate.fits(_MIN_FLOATS * float(self.buffer_size or self.total_steps), name, getattr(self, name),
+                       f"the replay buffer (at least {_MIN_FLOATS} float32 per transition)", itemsize=4)
+        _validate.fits(_MIN_FLOATS * float(self.chunk), "chunk", self.chunk,
+                       f"one chunk's batches (at least {_MIN_FLOATS} float32 per update)", itemsize=4)
+        _validate.real(self.exploration_sigma, "exploration_sigma", low=0.0, what="noise scale")
+        if self.solve_threshold is not None:
+            _validate.real(self.solve_threshold, "solve_threshold", what="return or None")
+        object.__setattr__(self, "stop_at_threshold", _validate.boolean(self.stop_at_threshold, "stop_at_threshold"))
+        object.__setattr__(self, "progress", _validate.boolean(self.progress, "progress"))
 
 
 class TrainResult(NamedTuple):
@@ -104,8 +123,38 @@ def evaluate(env_id: str, actor, action_scale, action_offset, n_episodes: int = 
     Args:
       actor: numpy actor parameters (:func:`host_params`).
       envs: optional list of ``n_episodes`` environments to reuse.
+
+    Raises:
+      ValueError: naming the argument: an unknown environment, an actor whose sizes are not the environment's,
+      scales that are not finite ``(action_dim,)`` arrays (``action_scale > 0``), ``n_episodes`` not in 1 to
+      :data:`MAX_ENVS`, a bad seed, or ``envs`` not a list of ``n_episodes`` environments.
     """
+    check_env_id(env_id)
+    n_episodes = _validate.integer(n_episodes, "n_episodes", 1, MAX_ENVS)
+    _validate.seed(seed, "seed")
+    if not (isinstance(actor, (list, tuple)) and actor and all(isinstance(layer, (list, tuple)) and len(layer) == 2
+                                                                for layer in actor)):
+        raise ValueError(f"actor must be an actor's parameters [(W, b), ...], for example "
+                         f"rl.networks.host_params(state.actor), got {_validate.show(actor)}")
+    actor = host_params(actor)
+    obs_dim, action_dim = int(np.shape(actor[0][0])[0]), int(np.shape(actor[-1][0])[-1])
+    action_scale = _validate.array(action_scale, "action_scale", shape=(action_dim,), shape_text="(action_dim,)")
+    action_offset = _validate.array(action_offset, "action_offset", shape=(action_dim,), shape_text="(action_dim,)")
+    if not np.all(action_scale > 0):
+        raise ValueError(f"action_scale must be positive (half the action range), got {action_scale}")
+    action_scale, action_offset = action_scale.astype(np.float32), action_offset.astype(np.float32)
+    if envs is not None and (not isinstance(envs, (list, tuple)) or len(envs) != n_episodes):
+        raise ValueError(f"envs must be a list of n_episodes = {n_episodes} environments, got {_validate.show(envs)}")
     envs = envs or [make_env(env_id) for _ in range(n_episodes)]
+    space = envs[0].observation_space.shape, envs[0].action_space.shape
+    if space != ((obs_dim,), (action_dim,)):
+        raise ValueError(f"actor maps {obs_dim}-d observations to {action_dim}-d actions, but {env_id} has observations of "
+                         f"shape {space[0]} and actions of shape {space[1]}")
+    return _evaluate(envs, actor, action_scale, action_offset, n_episodes, seed)
+
+
+def _evaluate(envs, actor, action_scale, action_offset, n_episodes: int, seed: int) -> np.ndarray:
+    """:func:`evaluate` without the door: the loop's evaluations, with its own environments."""
     obs = np.stack([np.asarray(env.reset(seed=seed + i)[0], np.float32) for i, env in enumerate(envs)])
     returns = np.zeros(n_episodes)
     alive = np.ones(n_episodes, bool)
@@ -117,65 +166,6 @@ def evaluate(env_id: str, actor, action_scale, action_offset, n_episodes: int = 
             obs[i] = o
             alive[i] = not (terminated or truncated)
     return returns
-
-
-@jax.jit
-def _perturb_next(actor_params, key, scale):
-    """Once per episode: the next key and the perturbed actor, in one compiled call (not a dispatch per leaf)."""
-    key, k = jax.random.split(key)
-    return noise.perturb_params(actor_params, k, scale), key
-
-
-
-class _Exploration:
-    """Host-side exploration noise for ``n_envs`` environments in lockstep; reset at every episode start.
-
-    With one environment observations and actions are vectors (as the loop has always stepped them, so the
-    same seed gives the same numbers); with several they are ``(n_envs, ...)`` arrays, one row each.
-    """
-
-    def __init__(self, kind: str, sigma: float, action_dim: int, rng: np.random.Generator, key, n_envs: int = 1):
-        if kind == "param" and n_envs > 1:
-            raise ValueError(f"exploration 'param' perturbs one actor per episode, so it needs one environment; got {n_envs}: "
-                             "use 'gaussian' or 'ou', or n_actors=1")
-        self.kind, self.sigma, self.rng, self.key = kind, sigma, rng, key
-        self.shape = (action_dim,) if n_envs == 1 else (n_envs, action_dim)
-        if kind == "ou":
-            # DDPG's process, rescaled so its stationary std is sigma
-            self.ou = noise.OrnsteinUhlenbeck(theta=0.15, sigma=sigma * np.sqrt(2 * 0.15), dt=1e-2)
-            self.a, self.b = self.ou.coefficients("exact")
-        if kind == "param":
-            self.param_state = noise.ParamNoiseState(np.float32(0.05))
-        self.x = np.zeros(self.shape, np.float32)
-        self.perturbed = None
-
-    def reset(self, actor_params, k: int = 0):
-        if len(self.shape) == 1:
-            self.x[:] = 0.0
-        else:
-            self.x[k] = 0.0
-        if self.kind == "param":
-            perturbed, self.key = _perturb_next(actor_params, self.key, self.param_state.scale)
-            self.perturbed = host_params(perturbed)
-
-    def act(self, actor_np, obs, scale, offset) -> np.ndarray:
-        if self.kind == "param":
-            return actor_apply_numpy(self.perturbed, obs, scale, offset)
-        if self.kind == "gaussian":
-            self.x = self.sigma * self.rng.standard_normal(self.shape).astype(np.float32)
-        else:
-            self.x = (self.a * self.x + self.b * self.rng.standard_normal(self.shape)).astype(np.float32)
-        return actor_apply_numpy(actor_np, obs, scale, offset) + scale * self.x
-
-    def adapt(self, actor_np, buffer: ReplayBuffer, scale, offset):
-        if self.kind != "param" or self.perturbed is None or buffer.size == 0:
-            return
-        obs = buffer.obs[self.rng.integers(0, buffer.size, 256)]
-        distance = noise.action_distance(
-            actor_apply_numpy(self.perturbed, obs, scale, offset) / scale, actor_apply_numpy(actor_np, obs, scale, offset) / scale
-        )
-        # eager on purpose: compiling distance and adaptation together changes the mean's last bits, and the curve
-        self.param_state = noise.adapt_param_noise(self.param_state, distance, target=self.sigma)
 
 
 def train(env_id: str, agent_config, config: TrainConfig = TrainConfig(), seed: int = 0, algo: str = "",
@@ -203,23 +193,31 @@ def train(env_id: str, agent_config, config: TrainConfig = TrainConfig(), seed: 
     observations), for example :class:`dpgcore.rl.pixel_envs.ObservationSpec`.
 
     Raises:
-      ValueError: an unknown environment, a discrete action space, or a config without ``learner``.
+      ValueError: naming the argument, before anything is made: an environment the course does not know, a config
+        without ``learner``, ``config`` not a :class:`TrainConfig`, a bad seed, ``algo`` not a string, ``obs_wrapper``
+        not callable, or a replay buffer or chunk past the memory budget (priced with the environment's sizes).
       FloatingPointError: a loss became NaN or infinite (the message names the step and the loss).
     """
     start = time.perf_counter()
+    check_env_id(env_id)
+    if not callable(getattr(agent_config, "learner", None)):
+        raise ValueError(f"agent_config must be an algorithm's config with a learner(capacity) method, such as rl.ddpg_config(); "
+                         f"got {_validate.show(agent_config)}")
+    _validate.instance(config, "config", TrainConfig, how="rl.TrainConfig(total_steps=...)")
+    seed = _validate.seed(seed, "seed")
+    _validate.string(algo, "algo", what="the record's name of the algorithm; empty: the learner's")
+    if obs_wrapper is not None:
+        _validate.callable_(obs_wrapper, "obs_wrapper", "env -> wrapped env, such as rl.pixel_envs.ObservationSpec")
+        if config.value_states:
+            raise ValueError("value_states needs the state observation; set it to 0 when training with obs_wrapper")
     setup()  # once per process: the compilation cache and its counts, XLA's threads (dpgcore.rl.runtime)
     process_age = _process_age()
     compiled = compile_cache.compile_stats()
-    if not callable(getattr(agent_config, "learner", None)):
-        raise ValueError(f"agent_config must be an algorithm's config with a learner(capacity) method, such as rl.ddpg_config(); "
-                         f"got {type(agent_config).__name__}")
     learner = agent_config.learner(config.buffer_size or config.total_steps)
     K = learner.n_envs
     envs = [make_env(env_id) for _ in range(K)]
     eval_envs = [make_env(env_id) for _ in range(config.eval_episodes)]
     if obs_wrapper is not None:  # env -> wrapped env, e.g. dpgcore.rl.pixel_envs.ObservationSpec: pixels or their encoding
-        if config.value_states:
-            raise ValueError("value_states needs the state observation; set it to 0 when training with obs_wrapper")
         envs, eval_envs = [obs_wrapper(e) for e in envs], [obs_wrapper(e) for e in eval_envs]
     value_envs = [make_env(env_id) for _ in range(config.value_states)]  # Monte Carlo rollouts: made once, not per evaluation
     env = envs[0]
@@ -227,14 +225,25 @@ def train(env_id: str, agent_config, config: TrainConfig = TrainConfig(), seed: 
     low, high = env.action_space.low.astype(np.float32), env.action_space.high.astype(np.float32)
     check_action_bounds(low, high, action_dim)
     scale, offset = (high - low) / 2, (high + low) / 2  # float32, as the agent holds them
-    state, key, k_noise = _start(int(seed), obs_dim, action_dim, scale, offset, learner)
+    if K == 1:  # reset first: a simulator's state (Pendulum's) exists only once the environment has been reset
+        obs, _ = env.reset(seed=seed)
+    else:
+        obs = np.stack([np.asarray(e.reset(seed=seed + 1000 * k)[0], np.float32) for k, e in enumerate(envs)])
+    # the replay buffer and a chunk's batches, priced with the environment's sizes before either is made
+    per_transition = 2 * obs_dim + action_dim + 3 + 2 * sim_state_dim(env)
+    _validate.fits(float(learner.capacity) * per_transition, "total_steps" if config.buffer_size is None else "buffer_size",
+                   learner.capacity, f"the replay buffer ({per_transition} float32 per transition of {env_id})", itemsize=4)
+    batch_size = getattr(agent_config, "batch_size", 1)
+    _validate.fits(float(config.chunk) * batch_size * per_transition, "chunk", config.chunk,
+                   f"one chunk's batches ({config.chunk} updates of {batch_size} transitions)", itemsize=4)
+    state, key, k_noise = _start(seed, obs_dim, action_dim, scale, offset, learner)
     buffer = replay_init(learner.capacity, obs_dim, action_dim, sim_state_dim(env))
     sampler = learner.sampler_init(learner.capacity)
     rng = np.random.default_rng(seed)
     # diagnostics (Monte Carlo value estimates) draw from a stream of their own: switching them on
     # or off leaves the training stream, and so the learning curve, unchanged
     diagnostics_rng = np.random.default_rng([seed, 1])
-    explore = _Exploration(config.exploration, config.exploration_sigma, action_dim, rng, k_noise, K)
+    explore = Exploration(config.exploration, config.exploration_sigma, action_dim, rng, k_noise, K)
     actor_np = jax.device_get(state.actor)
     threshold = SOLVED_AT.get(env_id) if config.solve_threshold is None else float(config.solve_threshold)
 
@@ -261,10 +270,6 @@ def train(env_id: str, agent_config, config: TrainConfig = TrainConfig(), seed: 
 
     eval_seconds, n_updates, pending, step = 0.0, 0, None, 0
     next_update, next_eval = config.warmup_steps + config.chunk, config.eval_every
-    if K == 1:
-        obs, _ = env.reset(seed=seed)
-    else:
-        obs = np.stack([np.asarray(e.reset(seed=seed + 1000 * k)[0], np.float32) for k, e in enumerate(envs)])
     explore.reset(state.actor)
     executed = config.replay_action == "executed"
     bar = tqdm(total=config.total_steps, disable=not config.progress, desc=f"{record['algo']} {env_id} seed {seed}", leave=False)
@@ -317,7 +322,7 @@ def train(env_id: str, agent_config, config: TrainConfig = TrainConfig(), seed: 
             if pending is not None:
                 actor_np, pending = collect(pending), None
             t0 = time.perf_counter()
-            returns = evaluate(env_id, actor_np, scale, offset, config.eval_episodes, seed=10_000 * (seed + 1) + step, envs=eval_envs)
+            returns = _evaluate(eval_envs, actor_np, scale, offset, config.eval_episodes, 10_000 * (seed + 1) + step)
             record["steps"].append(step)
             record["eval_returns"].append(float(returns.mean()))
             record["eval_return_std"].append(float(returns.std()))
@@ -382,12 +387,15 @@ def _learn_chunk(state, batches, key, learner: Learner):
 
 
 def _config_record(agent_config) -> dict:
-    """An algorithm's config as the record keeps it, JSON-ready: its fields by name, and a function (a piece of
+    """An algorithm's config as the record keeps it, JSON-ready: its fields by name (a record inside it, such as
+    :class:`dpgcore.rl.mimic.ActorUpdate`, as a dict of its own), and a function (a piece of
     :class:`dpgcore.rl.agent.AgentCode`) as its module and qualified name, so the record says whose code trained."""
 
     def plain(value):
         if isinstance(value, tuple) and hasattr(value, "_fields"):  # a NamedTuple: AgentCode
             return {name: plain(v) for name, v in zip(value._fields, value)}
+        if is_dataclass(value) and not isinstance(value, type):  # a frozen record: ActorUpdate
+            return {f.name: plain(getattr(value, f.name)) for f in fields(value)}
         if isinstance(value, tuple):
             return tuple(plain(v) for v in value)
         if callable(value):

@@ -22,10 +22,12 @@ References:
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
+from dpgcore import _validate
 from dpgcore.rl.replay import ReplayBuffer
 
 __all__ = ["NStepBatch", "nstep_batch", "nstep_targets"]
@@ -49,14 +51,33 @@ def nstep_batch(buf: ReplayBuffer, idx, n: int, gamma: float, stride: int = 1, w
       n: the largest number of rewards per window.
       gamma: the discount.
       stride: slots between consecutive steps of one episode (the number of lockstep environments).
-      weight: importance weights of the samples, or None for ones.
+      weight: importance weights of the samples (``idx``'s shape, non-negative), or None for ones.
+
+    Raises:
+      ValueError: an argument of the wrong type, shape or range (``idx`` outside the written slots, a stride that does
+        not divide the capacity, a NaN weight).
     """
-    if not (isinstance(n, (int, np.integer)) and n >= 1):
-        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    if type(buf) is not ReplayBuffer:
+        _validate.instance(buf, "buf", ReplayBuffer, "from replay_init")
+    n = _validate.count(n, "n", what="the largest number of rewards per window")
+    gamma = _validate.probability(gamma, "gamma", what="the discount")
+    stride = _validate.count(stride, "stride", what="lockstep environments")
     capacity = len(buf.reward)
     if capacity % stride:
         raise ValueError(f"the buffer capacity {capacity} must be a multiple of stride {stride}, so each environment keeps its slots")
-    idx = np.asarray(idx, np.int64)
+    if not (type(idx) is np.ndarray and idx.dtype.kind in "iu"):
+        raw, idx = idx, _validate.array(idx, "idx", what="replay slots")
+        if not np.array_equal(idx, np.round(idx)):
+            raise ValueError(f"idx must be integer replay slots in [0, buf.size) = [0, {buf.size}), got {_validate.show(raw)}")
+    idx = idx.astype(np.int64, copy=False)
+    if idx.size and (idx.min() < 0 or idx.max() >= buf.size):
+        raise ValueError(f"idx must be replay slots in [0, buf.size) = [0, {buf.size}), got {idx.min()}..{idx.max()}")
+    if weight is not None:
+        weight = _validate.array(weight, "weight", shape=idx.shape, shape_text="idx's shape", what="importance weights")
+        if weight.size and not weight.min() >= 0:
+            raise ValueError(f"weight must be non-negative importance weights, got a minimum of {weight.min()}")
+    # a window never holds more steps than the buffer has slots per environment: later steps would all be skipped
+    n = min(n, math.ceil(capacity / stride))
     written_after = (buf.pointer - idx - 1) % capacity  # slots written after idx (and before the pointer)
     reward = np.zeros(idx.shape, np.float64)
     alive = np.ones(idx.shape, bool)
@@ -83,11 +104,28 @@ def nstep_targets(rewards, terminated, truncated, next_values, gamma: float, n: 
 
     Returns:
       ``(T,)``: :math:`\sum_{k<m}\gamma^k r_{t+k} + \gamma^m (1 - d_{t+m-1})\, v_{t+m-1}`.
+
+    Raises:
+      ValueError: arrays that are not 1-D of one length ``T >= 1`` or hold NaN, flags other than 0/1, ``gamma``
+        outside [0, 1], ``n`` not an integer >= 1, or a stream too long to walk within the work budget.
     """
-    r = np.asarray(rewards, np.float64)
-    term, trunc = np.asarray(terminated, bool), np.asarray(truncated, bool)
-    v = np.asarray(next_values, np.float64)
+    r = _validate.array(rewards, "rewards", ndim=1, shape_text="(T,)")
     T = len(r)
+    if T == 0:
+        raise ValueError("rewards must hold at least one transition, got an empty array")
+    flags = []
+    for name, value in (("terminated", terminated), ("truncated", truncated)):
+        flag = _validate.array(value, name, shape=(T,), shape_text="(T,), like rewards")
+        if not np.isin(flag, (0.0, 1.0)).all():
+            raise ValueError(f"{name} must hold True/False (or 0/1) flags, got values {np.unique(flag)[:5].tolist()}")
+        flags.append(flag.astype(bool))
+    term, trunc = flags
+    v = _validate.array(next_values, "next_values", shape=(T,), shape_text="(T,), like rewards")
+    gamma = _validate.probability(gamma, "gamma", what="the discount")
+    n = _validate.count(n, "n", what="the largest number of rewards per window")
+    # one Python step per reward of every window: priced at a microsecond each
+    _validate.work(T * min(n, T) * 1e-6, "rewards", f"(an array of {T} transitions)", f"n-step windows of up to {min(n, T)} steps",
+                   "use a shorter stream or a smaller n")
     out = np.empty(T)
     for t in range(T):
         total, k = 0.0, 0

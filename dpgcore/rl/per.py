@@ -29,7 +29,11 @@ References:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from dpgcore import _validate
 
 __all__ = ["SumTree", "PrioritizedSampler", "importance_weights", "beta_schedule", "weighted_td_fixed_point"]
 
@@ -45,10 +49,9 @@ class SumTree:
     """
 
     def __init__(self, capacity: int):
-        if not (isinstance(capacity, (int, np.integer)) and capacity >= 1):
-            raise ValueError(f"capacity must be a positive integer number of leaves, got {capacity!r}")
-        self.capacity = int(capacity)
+        self.capacity = _validate.count(capacity, "capacity", what="leaves of the tree")
         self._leaf0 = 1 << max(0, (self.capacity - 1).bit_length())  # first leaf's node index (a power of 2)
+        _validate.fits(4.0 * self._leaf0, "capacity", capacity, "the tree's sums and minima (two arrays of 2 * capacity)")
         self._depth = self._leaf0.bit_length() - 1
         self._nodes = np.zeros(2 * self._leaf0, np.float64)  # node 1 is the root; node k has children 2k, 2k+1
         self._mins = np.full(2 * self._leaf0, np.inf)  # the same tree, each node the minimum of its children
@@ -75,11 +78,16 @@ class SumTree:
     def set(self, idx, values) -> None:
         """Write ``values`` at leaves ``idx`` (same shape, or a scalar) and recompute their ancestors."""
         idx = self._check_idx(idx).reshape(-1)
-        values = np.broadcast_to(np.asarray(values, np.float64), idx.shape) if np.ndim(values) == 0 else np.asarray(values, np.float64).reshape(-1)
+        values = np.asarray(values, np.float64) if type(values) is np.ndarray and values.dtype.kind == "f" else \
+            _validate.array(values, "values", what="priorities")
+        values = np.broadcast_to(values, idx.shape) if values.ndim == 0 else values.reshape(-1)
         if values.shape != idx.shape:
-            raise ValueError(f"values must have one entry per index, got {values.shape[0]} values for {idx.shape[0]} indices")
-        if not np.all(np.isfinite(values)) or np.any(values < 0):
+            raise ValueError(f"values must have one entry per index of idx, got {values.shape[0]} values for "
+                             f"{idx.shape[0]} indices")
+        if not (values.min(initial=0.0) >= 0 and np.isfinite(values).all()):
             raise ValueError("values must be finite and >= 0 (priorities); got NaN, inf or a negative entry")
+        if not math.isfinite(self.total + float(values.sum())):
+            raise ValueError("values must keep the tree's total finite; these priorities sum past the largest float")
         nodes = self._leaf0 + idx
         self._nodes[nodes] = values
         self._mins[nodes] = values
@@ -90,11 +98,11 @@ class SumTree:
 
     def find(self, u) -> np.ndarray:
         """Leaf indices for the points ``u`` (any shape) in ``[0, total)``."""
-        u = np.asarray(u, np.float64)
+        u = _validate.array(u, "u", what="points in [0, total)")
         total = self.total
         if not total > 0:
-            raise ValueError("find needs a tree with positive total; set some priorities first")
-        if not np.all(np.isfinite(u)) or np.any(u < 0) or np.any(u >= total):
+            raise ValueError("find needs a tree with positive total, so that u can lie in [0, total); set some priorities first")
+        if u.size and (u.min() < 0 or u.max() >= total):
             raise ValueError(f"u must lie in [0, total) = [0, {total:.6g}); draw it as rng.uniform(0, tree.total)")
         u = u.copy()
         node = np.ones(u.shape, np.int64)
@@ -112,9 +120,12 @@ class SumTree:
         return leaf
 
     def _check_idx(self, idx) -> np.ndarray:
-        idx = np.asarray(idx)
+        try:
+            idx = np.asarray(idx)
+        except (TypeError, ValueError):  # a ragged list
+            raise ValueError(f"idx must be an array of integer leaf indices, got {_validate.show(idx)}") from None
         if not np.issubdtype(idx.dtype, np.integer):
-            raise ValueError(f"idx must be integer leaf indices, got dtype {idx.dtype}")
+            raise ValueError(f"idx must be integer leaf indices, got {_validate.show(idx)}")
         if idx.size and (idx.min() < 0 or idx.max() >= self.capacity):
             raise ValueError(f"idx must lie in [0, capacity) = [0, {self.capacity}), got {idx.min()}..{idx.max()}")
         return idx.astype(np.int64)
@@ -130,20 +141,27 @@ def importance_weights(probs, n_items: int, beta: float, min_prob: float | None 
       min_prob: :math:`P_{\min}`, the smallest probability in the buffer. None: ``probs`` holds every item's
         probability (its last axis is the whole buffer), and its minimum is taken.
     """
-    probs = np.asarray(probs, np.float64)
-    if not 0.0 <= beta <= 1.0:
-        raise ValueError(f"beta must lie in [0, 1], got {beta}")
-    if np.any(probs <= 0):
-        raise ValueError("probs must be positive: a sampled item has positive priority")
+    probs = _validate.array(probs, "probs", what="sampling probabilities")
+    _validate.count(n_items, "n_items", what="items in the buffer")
+    beta = _validate.probability(beta, "beta", what="the importance-sampling exponent")
+    if probs.ndim == 0 or probs.size == 0:
+        raise ValueError(f"probs must hold at least one probability, got shape {probs.shape}")
+    if not (probs.min() > 0 and probs.max() <= 1):
+        raise ValueError("probs must lie in (0, 1]: a sampled item has positive priority, and probabilities are at most 1")
     if min_prob is None:
         min_prob = np.min(probs, axis=-1, keepdims=True)
-    elif not (0 < min_prob <= np.min(probs)):
-        raise ValueError(f"min_prob must be the buffer's smallest probability, in (0, min(probs)], got {min_prob!r}")
+    else:
+        min_prob = _validate.real(min_prob, "min_prob", what="the buffer's smallest probability")
+        if not (0 < min_prob <= np.min(probs)):
+            raise ValueError(f"min_prob must be the buffer's smallest probability, in (0, min(probs)], got {min_prob!r}")
     return (probs / min_prob) ** (-beta)
 
 
 def beta_schedule(step: int, total_steps: int, beta0: float) -> float:
     r""":math:`\beta` annealed linearly from ``beta0`` at step 0 to 1 at ``total_steps``."""
+    step = _validate.count(step, "step", minimum=0)
+    total_steps = _validate.count(total_steps, "total_steps")
+    beta0 = _validate.probability(beta0, "beta0", what="the importance-sampling exponent at step 0")
     frac = min(1.0, max(0.0, step / max(1, total_steps)))
     return beta0 + frac * (1.0 - beta0)
 
@@ -158,24 +176,31 @@ class PrioritizedSampler:
     """
 
     def __init__(self, capacity: int, alpha: float = 0.6, eps: float = 1e-3):
-        if not 0.0 <= alpha <= 1.0:
-            raise ValueError(f"alpha must lie in [0, 1] (0 is uniform sampling), got {alpha}")
-        if not eps > 0:
-            raise ValueError(f"eps must be > 0 so no transition gets probability 0, got {eps}")
+        alpha = _validate.probability(alpha, "alpha", what="0 is uniform sampling")
+        eps = _validate.real(eps, "eps", low=0.0, low_open=True, fix="so no transition gets probability 0")
         self.tree = SumTree(capacity)
         self.alpha, self.eps = float(alpha), float(eps)
         self.max_priority = 1.0  # of p^alpha
         self.size = 0
 
     def add(self, idx) -> None:
-        idx = np.asarray(idx, np.int64).reshape(-1)
+        """Give slots ``idx`` (integers in ``[0, capacity)``, any shape) the largest priority so far."""
+        idx = self.tree._check_idx(idx).reshape(-1)
+        if not idx.size:
+            return
         self.tree.set(idx, self.max_priority)
         self.size = min(self.tree.capacity, max(self.size, int(idx.max()) + 1))
 
     def sample(self, rng: np.random.Generator, shape, beta: float):
         """``(idx, weights)``, both of ``shape``; the weights are normalised by the buffer's largest one."""
-        shape = tuple(np.atleast_1d(shape))
+        if type(rng) is not np.random.Generator:
+            _validate.instance(rng, "rng", np.random.Generator, "numpy.random.default_rng(seed)")
+        shape = _validate.sizes(shape, "shape", what="the batch's leading dims")
+        beta = _validate.probability(beta, "beta", what="the importance-sampling exponent")
+        _validate.fits(3.0 * float(np.prod(shape, dtype=np.float64)), "shape", shape, "the sampled indices and weights")
         total = self.tree.total
+        if not total > 0:
+            raise ValueError("cannot sample before any slot was added (sampler.add(idx) first): the tree's total is 0")
         b = shape[-1]
         u = (np.arange(b) + rng.random(shape)) * (total / b)  # stratified
         u = np.minimum(u, np.nextafter(total, 0.0))
@@ -185,8 +210,14 @@ class PrioritizedSampler:
         return idx, importance_weights(probs, self.size, beta, min_prob).astype(np.float32)
 
     def update(self, idx, td_errors) -> None:
-        priority = (np.abs(np.asarray(td_errors, np.float64)).reshape(-1) + self.eps) ** self.alpha
-        idx = np.asarray(idx, np.int64).reshape(-1)
+        """Write back the priorities ``(|td_errors| + eps)^alpha`` of slots ``idx`` (same number of entries)."""
+        idx = self.tree._check_idx(idx).reshape(-1)
+        td_errors = _validate.array(td_errors, "td_errors", what="the sampled transitions' TD errors")
+        if td_errors.size != idx.size:
+            raise ValueError(f"td_errors must have one entry per index of idx, got {td_errors.size} for {idx.size} indices")
+        if not idx.size:
+            return
+        priority = (np.abs(td_errors).reshape(-1) + self.eps) ** self.alpha
         self.tree.set(idx, priority)
         self.max_priority = max(self.max_priority, float(priority.max()))
 
@@ -206,7 +237,30 @@ def weighted_td_fixed_point(features, P, rewards, gamma: float, sample_weights) 
     Returns:
       ``(n_features,)``, float64.
     """
-    Phi, P, r = (np.asarray(x, np.float64) for x in (features, P, rewards))
-    D = np.diag(np.asarray(sample_weights, np.float64))
-    A = Phi.T @ D @ (Phi - gamma * P @ Phi)
-    return np.linalg.solve(A, Phi.T @ D @ r)
+    Phi = _validate.array(features, "features", ndim=2, shape_text="(n_states, n_features)")
+    n = Phi.shape[0]
+    if n == 0 or Phi.shape[1] == 0:
+        raise ValueError(f"features must have at least one state and one feature, got shape {Phi.shape}")
+    P = _validate.array(P, "P", shape=(n, n), shape_text="(n_states, n_states)")
+    if not (P.min() >= 0 and np.allclose(P.sum(axis=1), 1.0, rtol=0.0, atol=1e-9)):
+        raise ValueError("P must be a transition matrix: non-negative entries, each row summing to 1")
+    r = _validate.array(rewards, "rewards", shape=(n,), shape_text="(n_states,)")
+    gamma = _validate.probability(gamma, "gamma", high_open=True, what="the discount")
+    rho = _validate.array(sample_weights, "sample_weights", shape=(n,), shape_text="(n_states,)")
+    if not (rho.min() >= 0 and rho.max() > 0):
+        raise ValueError("sample_weights must be non-negative with at least one positive entry (sampling probability "
+                         "times importance weight)")
+    D = np.diag(rho)
+    with np.errstate(over="ignore", invalid="ignore"):
+        A = Phi.T @ D @ (Phi - gamma * P @ Phi)
+        b = Phi.T @ D @ r
+    if not (np.isfinite(A).all() and np.isfinite(b).all()):
+        raise ValueError("features, rewards and sample_weights overflow float64 in the TD system; rescale them")
+    try:
+        w = np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        raise ValueError("the TD system Phi^T D (Phi - gamma P Phi) is singular: features are linearly dependent on the "
+                         "states sample_weights gives weight") from None
+    if not np.isfinite(w).all():
+        raise ValueError("the TD fixed point overflows float64: features, rewards or sample_weights too large or too small")
+    return w

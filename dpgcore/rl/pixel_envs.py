@@ -17,18 +17,23 @@ References:
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
 
-from dpgcore import pixels
+from dpgcore import _validate, pixels
 from dpgcore.rl.envs import make_env, set_sim_state
-from dpgcore.rl.vae import VAEParams, encode_numpy, host_vae, train_vae
+from dpgcore.rl.vae import VAEParams, _check_vae, _price_training, _sizes, encode_numpy, host_vae, train_vae
 
 __all__ = ["OBSERVATIONS", "PixelObservation", "ObservationSpec", "FrameData", "collect_frames", "make_observation_spec"]
 
 OBSERVATIONS = ("state", "pixels", "vae")
+PIXEL_ENVS = ("InvertedPendulum-v5",)  # the environments pixels.render draws
+
+# What collecting frames is priced at, per frame (a random step and a render), measured with margin.
+_FRAME_SECONDS = 5e-5
 
 
 class PixelObservation(gym.ObservationWrapper):
@@ -39,6 +44,12 @@ class PixelObservation(gym.ObservationWrapper):
     """
 
     def __init__(self, env: gym.Env, vae: VAEParams | None = None):
+        _validate.instance(env, "env", gym.Env, 'make_env("InvertedPendulum-v5")')
+        if vae is not None:
+            image_size, _ = _check_vae(vae, "vae")
+            if image_size != pixels.HEIGHT * pixels.WIDTH:
+                raise ValueError(f"vae must encode {pixels.HEIGHT} x {pixels.WIDTH} frames of pixels.render "
+                                 f"({pixels.HEIGHT * pixels.WIDTH} inputs), got an encoder of {image_size} inputs")
         super().__init__(env)
         base = env.unwrapped
         if not (hasattr(base, "data") and np.shape(base.data.qpos) == (2,)):
@@ -50,13 +61,24 @@ class PixelObservation(gym.ObservationWrapper):
         n_features = pixels.HEIGHT * pixels.WIDTH if vae is None else int(np.shape(self.vae.decoder[0][0])[0])
         size = n_features + np.shape(base.data.qvel)[0]
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        self._inner_shape = getattr(env.observation_space, "shape", None)
 
     def features(self, qpos) -> np.ndarray:
-        """The image part of the observation for joint positions ``qpos``."""
+        """The image part of the observation for joint positions ``qpos`` (``(2,)``: cart x, pole angle)."""
+        qpos = _validate.array(qpos, "qpos", shape=(2,), shape_text="(2,), cart x and pole angle")
         x = pixels.frames_to_inputs(pixels.render(qpos))
         return x if self.vae is None else encode_numpy(self.vae, x)
 
     def observation(self, observation):
+        """The pixel observation of the simulator's current state; ``observation`` is the wrapped environment's own
+        (checked, then replaced: the image is drawn from the simulator, not from it)."""
+        try:  # once per environment step: a finite ndarray of the wrapped env's shape skips the full check
+            fast = (type(observation) is np.ndarray and observation.shape == self._inner_shape
+                    and math.isfinite(observation.dot(observation)))
+        except (TypeError, ValueError):
+            fast = False
+        if not fast:
+            _validate.array(observation, "observation", shape=self._inner_shape, shape_text="the wrapped env's observation")
         data = self.env.unwrapped.data
         return np.concatenate([self.features(data.qpos), np.asarray(data.qvel, np.float32)]).astype(np.float32)
 
@@ -65,10 +87,12 @@ class ObservationSpec:
     """A picklable recipe for :class:`PixelObservation`: ``spec(env)`` wraps ``env``; ``str(spec)`` is its name."""
 
     def __init__(self, kind: str, vae: VAEParams | None = None):
-        if kind not in ("pixels", "vae"):
-            raise ValueError(f"kind must be 'pixels' or 'vae', got {kind!r}; 'state' needs no wrapper (pass None)")
+        if not isinstance(kind, str) or kind not in ("pixels", "vae"):
+            raise ValueError(f"kind must be 'pixels' or 'vae', got {_validate.show(kind)}; 'state' needs no wrapper (pass None)")
         if (kind == "vae") != (vae is not None):
             raise ValueError("kind 'vae' needs the trained VAE's parameters (vae=...), and 'pixels' takes none")
+        if vae is not None:
+            _check_vae(vae, "vae")
         self.kind = kind
         self.vae = None if vae is None else host_vae(vae)
 
@@ -97,10 +121,8 @@ def collect_frames(n_frames: int, seed: int, env_id: str = "InvertedPendulum-v5"
     Args:
       n_frames: how many frames (>= 1); seed: for the episodes' starts and the actions.
     """
-    if int(n_frames) != n_frames or not n_frames >= 1:
-        raise ValueError(f"n_frames must be a positive integer, got {n_frames!r}")
-    if not 0 <= cart_spread <= 1:
-        raise ValueError(f"cart_spread must lie in [0, 1] (the rail is [-1, 1]), got {cart_spread!r}")
+    n_frames, seed, env_id = _check_frames(n_frames, seed, env_id)
+    cart_spread = _validate.probability(cart_spread, "cart_spread", what="the rail is [-1, 1]")
     rng = np.random.default_rng(seed)
     env = make_env(env_id)
     qpos, qvel = [], []
@@ -125,11 +147,28 @@ def make_observation_spec(obs: str, seed: int = 0, n_frames: int = 4000, latent_
                           env_id: str = "InvertedPendulum-v5") -> ObservationSpec | None:
     """The wrapper recipe for ``obs`` in :data:`OBSERVATIONS`: None for "state"; for "vae", a VAE is first trained
     (``vae_steps`` Adam steps on ``n_frames`` frames of :func:`collect_frames`, both from ``seed``)."""
-    if obs not in OBSERVATIONS:
-        raise ValueError(f"obs must be one of {OBSERVATIONS}, got {obs!r}")
+    _validate.choice(obs, "obs", OBSERVATIONS)
+    # every argument is checked, whichever obs uses it: a typo in one "state" does not read is still a typo
+    n_frames, seed, env_id = _check_frames(n_frames, seed, env_id, pixel_env=obs != "state")
+    image_size, latent_dim, hidden = _sizes(pixels.HEIGHT * pixels.WIDTH, latent_dim, 128)  # train_vae's default hidden
+    vae_steps = _validate.count(vae_steps, "vae_steps", what="Adam steps of the VAE")
+    _price_training(vae_steps, 128, hidden, image_size, latent_dim,
+                    {"steps": "vae_steps", "batch_size": "batch_size", "hidden": "hidden"})
     if obs == "state":
         return None
     if obs == "pixels":
         return ObservationSpec("pixels")
     data = collect_frames(n_frames, seed, env_id)
     return ObservationSpec("vae", train_vae(data.frames, latent_dim, vae_steps, seed).params)
+
+
+def _check_frames(n_frames, seed, env_id, pixel_env: bool = True) -> tuple[int, int, str]:
+    n_frames = _validate.count(n_frames, "n_frames", what="frames to collect")
+    seed = _validate.seed(seed)
+    if pixel_env:
+        env_id = _validate.choice(env_id, "env_id", PIXEL_ENVS)
+    else:
+        _validate.string(env_id, "env_id", empty=False, what="a Gymnasium environment id")
+    _validate.work(n_frames * _FRAME_SECONDS, "n_frames", n_frames, "collecting the frames")
+    _validate.fits(n_frames * (pixels.HEIGHT * pixels.WIDTH + 8 * 4), "n_frames", n_frames, "the frames", itemsize=1)
+    return n_frames, seed, env_id

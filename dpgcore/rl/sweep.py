@@ -20,11 +20,14 @@ from contextlib import closing
 from dataclasses import replace
 from typing import Any, Callable, NamedTuple
 
-from dpgcore import settings
+from dpgcore import _validate, settings
 from dpgcore._cluster import check_scheduler, run_tasks
-from dpgcore.rl.loop import TrainConfig, train
+from dpgcore.rl.loop import TrainConfig, check_env_id, train
 
-__all__ = ["Run", "train_many"]
+__all__ = ["Run", "train_many", "MAX_WORKERS"]
+
+# processes at once at most: each trains one agent on one core, so more than the machine's cores only queue
+MAX_WORKERS = 256
 
 
 class Run(NamedTuple):
@@ -61,14 +64,25 @@ def _indexed(item):
 
 
 def _as_run(name: str, entry) -> Run:
+    """``entry`` of ``runs`` as a :class:`Run`, each of its parts checked (the message names the run)."""
     if isinstance(entry, Run):
-        return entry
-    if isinstance(entry, tuple) and len(entry) == 2:  # (agent, train config), as the labs have always written it
-        return Run(*entry)
-    if callable(getattr(entry, "learner", None)):
-        return Run(entry)
-    raise ValueError(f"run {name!r} must be an algorithm's config (rl.ddpg_config(), ...), an (agent, TrainConfig) pair or "
-                     f"an rl.sweep.Run; got {type(entry).__name__}")
+        run = entry
+    elif isinstance(entry, tuple) and len(entry) == 2:  # (agent, train config), as the labs have always written it
+        run = Run(*entry)
+    elif callable(getattr(entry, "learner", None)):
+        run = Run(entry)
+    else:
+        raise ValueError(f"run {name!r} must be an algorithm's config (rl.ddpg_config(), ...), an (agent, TrainConfig) pair "
+                         f"or an rl.sweep.Run, in runs; got {_validate.show(entry)}")
+    if not callable(getattr(run.agent, "learner", None)):
+        raise ValueError(f"run {name!r} of runs: its agent must be an algorithm's config with learner(capacity), got "
+                         f"{_validate.show(run.agent)}")
+    if run.train_config is not None:
+        _validate.instance(run.train_config, f"run {name!r} of runs: train_config", TrainConfig, how="rl.TrainConfig(...) or None")
+    for part in ("obs", "measure"):
+        if getattr(run, part) is not None:
+            _validate.callable_(getattr(run, part), f"run {name!r} of runs: {part}")
+    return run
 
 
 def train_many(env_id: str, runs: dict, config: TrainConfig, seeds, workers: int | None = None, scheduler: str | None = None,
@@ -88,14 +102,29 @@ def train_many(env_id: str, runs: dict, config: TrainConfig, seeds, workers: int
         nbmake's logs show alike.
 
     Raises:
-      ValueError: a run that is not a config, a bad scheduler address or none answering there.
+      ValueError: naming the argument, before anything trains: an environment the course does not know, ``runs`` not
+        a non-empty dict of configs, ``config`` not a :class:`~dpgcore.rl.loop.TrainConfig`, ``seeds`` not a non-empty
+        list of seeds, ``workers`` not None or 1 to :data:`MAX_WORKERS`, ``measure`` not callable, ``progress`` not a
+        bool, a bad scheduler address or none answering there.
     """
-    seeds = [int(s) for s in seeds]
+    check_env_id(env_id)
+    if not isinstance(runs, dict) or not runs:
+        raise ValueError(f"runs must be a non-empty dict of name -> an algorithm's config, for example "
+                         f"{{'DDPG': rl.ddpg_config()}}, got {_validate.show(runs)}")
+    _validate.instance(config, "config", TrainConfig, how="rl.TrainConfig(total_steps=...)")
+    seeds = _seeds(seeds)
+    if workers is not None:
+        workers = _validate.integer(workers, "workers", 1, MAX_WORKERS)
+    if measure is not None:
+        _validate.callable_(measure, "measure", "measure(result) -> dict, a module-level function")
+    progress = _validate.boolean(progress, "progress")
+    if scheduler is not None:
+        _validate.string(scheduler, "scheduler", empty=False, what="a Dask scheduler's address, tcp://HOST:8786")
+    checked = {_validate.string(name, "runs' names", empty=False): _as_run(name, entry) for name, entry in runs.items()}
     if scheduler is not None:
         scheduler = check_scheduler(scheduler)
     jobs = []
-    for name, entry in runs.items():
-        run = _as_run(name, entry)
+    for name, run in checked.items():
         run_config = replace(run.train_config or config, progress=False)
         jobs += [_Job(env_id, run.agent, run_config, seed, name, run.obs, run.measure or measure) for seed in seeds]
     records = [None] * len(jobs)
@@ -124,4 +153,15 @@ def train_many(env_id: str, runs: dict, config: TrainConfig, seeds, workers: int
     out = {name: [] for name in runs}
     for job, record in zip(jobs, records):
         out[job.name].append(record)
+    return out
+
+
+def _seeds(seeds) -> list[int]:
+    """``seeds`` as a non-empty list of seeds (a list, tuple or range of integers in [0, 2**63))."""
+    if isinstance(seeds, (str, bytes, dict, set)) or not hasattr(seeds, "__iter__") or _validate._is_array(seeds) and not seeds.ndim:
+        hint = f"; for {seeds} seeds pass range({seeds})" if isinstance(seeds, int) and not isinstance(seeds, bool) else ""
+        raise ValueError(f"seeds must be a list of seeds, for example [0, 1, 2], got {_validate.show(seeds)}{hint}")
+    out = [_validate.seed(s, "seeds") for s in seeds]
+    if not out:
+        raise ValueError("seeds must hold at least one seed, got an empty list")
     return out

@@ -28,8 +28,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from dpgcore import _validate
 from dpgcore.pixels import frames_to_inputs, gaussian_kl, gaussian_log_likelihood, reparameterize
-from dpgcore.rl.networks import DTYPE, host_params, mlp_apply, mlp_apply_numpy, mlp_init
+from dpgcore.rl.networks import DTYPE, _check_input, _check_params, _mlp_apply, _mlp_apply_numpy, _mlp_init, host_params
+
+# Training is priced at this many seconds per multiply-add (forward and backward through both MLPs): a lower bound, a
+# tenth of what the course's 2-core machine takes, so that only requests of hours are refused, never a scaled-up lab.
+_SECONDS_PER_MAC = 1e-11
 
 __all__ = ["VAEParams", "vae_init", "encode", "decode", "elbo", "VAETrainResult", "train_vae", "host_vae", "encode_numpy",
            "linear_probe"]
@@ -44,21 +49,66 @@ class VAEParams(NamedTuple):
 
 
 def vae_init(key, image_size: int, latent_dim: int, hidden: int = 128) -> VAEParams:
-    """Fresh VAE parameters (float32), for flattened images of ``image_size`` pixels."""
+    """Fresh VAE parameters (float32), for flattened images of ``image_size`` pixels.
+
+    Raises:
+      ValueError: ``key`` not a jax.random key, a size that is not an integer >= 1, or parameters larger than
+        :data:`dpgcore._validate.MEMORY_BUDGET_BYTES`.
+    """
+    key = _validate.key(key)
+    image_size, latent_dim, hidden = _sizes(image_size, latent_dim, hidden)
     k_enc, k_dec = jax.random.split(key)
-    return VAEParams(mlp_init(k_enc, (image_size, hidden, 2 * latent_dim)), mlp_init(k_dec, (latent_dim, hidden, image_size)))
+    return VAEParams(_mlp_init(k_enc, (image_size, hidden, 2 * latent_dim)), _mlp_init(k_dec, (latent_dim, hidden, image_size)))
+
+
+def _sizes(image_size, latent_dim, hidden) -> tuple[int, int, int]:
+    sizes = {"image_size": _validate.count(image_size, "image_size", what="pixels per flattened image"),
+             "latent_dim": _validate.count(latent_dim, "latent_dim", what="size of z"),
+             "hidden": _validate.count(hidden, "hidden", what="width of the hidden layers")}
+    name = max(sizes, key=sizes.get)
+    _validate.fits(3.0 * sizes["hidden"] * (sizes["image_size"] + sizes["latent_dim"]) + sizes["image_size"], name,
+                   sizes[name], "the VAE's float32 parameters", itemsize=4)
+    return sizes["image_size"], sizes["latent_dim"], sizes["hidden"]
+
+
+def _price_training(steps: int, batch_size: int, hidden: int, image_size: int, latent_dim: int,
+                    names: dict | None = None) -> None:
+    """Refuse a training run over the memory or work budget, naming the largest of its sizes."""
+    names = names or {"steps": "steps", "batch_size": "batch_size", "hidden": "hidden"}
+    _validate.fits(float(batch_size) * (2 * image_size + 2 * hidden + 3 * latent_dim), names["batch_size"], batch_size,
+                   "one batch's activations", itemsize=4)
+    macs = 3.0 * steps * batch_size * hidden * (2 * image_size + 3 * latent_dim)  # forward and backward, both MLPs
+    sizes = {"steps": steps, "batch_size": batch_size, "hidden": hidden}
+    name = max(sizes, key=sizes.get)
+    _validate.work(macs * _SECONDS_PER_MAC, names[name], sizes[name], f"{steps} Adam steps on batches of {batch_size}",
+                   f"use a smaller {names[name]}")
+
+
+def _check_vae(params, name: str = "params") -> tuple[int, int]:
+    """A :class:`VAEParams` whose encoder and decoder fit together; returns ``(image_size, latent_dim)``."""
+    if not isinstance(params, VAEParams):
+        raise ValueError(f"{name} must be VAEParams (from vae_init or train_vae), got {_validate.show(params)}")
+    enc, dec = _check_params(params.encoder, f"{name}.encoder"), _check_params(params.decoder, f"{name}.decoder")
+    if enc[-1] != 2 * dec[0] or dec[-1] != enc[0]:
+        raise ValueError(f"{name} must have an encoder D -> 2 latent_dim and a decoder latent_dim -> D, got widths "
+                         f"{enc} and {dec}")
+    return enc[0], dec[0]
 
 
 def encode(params: VAEParams, x):
     """``x`` ``(..., D)`` in [0, 1] -> ``(mean, log_var)``, each ``(..., latent_dim)``."""
-    out = mlp_apply(params.encoder, x)
+    image_size, _ = _check_vae(params)
+    _check_input(x, "x", image_size, "(..., D), D the image's pixels")
+    out = _mlp_apply(params.encoder, x)
     mean, log_var = jnp.split(out, 2, axis=-1)
     return mean, log_var
 
 
 def decode(params: VAEParams, z):
     """``z`` ``(..., latent_dim)`` -> pixel means ``(..., D)`` in (0, 1)."""
-    return jax.nn.sigmoid(mlp_apply(params.decoder, z))
+    _, latent_dim = _check_vae(params)
+    _check_input(z, "z", latent_dim, "(..., latent_dim)")
+    return jax.nn.sigmoid(_mlp_apply(params.decoder, z))
 
 
 def elbo(params: VAEParams, x, eps, obs_sigma: float):
@@ -75,9 +125,22 @@ def elbo(params: VAEParams, x, eps, obs_sigma: float):
 
     Returns:
       ``(...)``: an unbiased estimate of each image's ELBO (in nats), a lower bound on :math:`\log p(x)` in expectation.
+
+    Checked once when traced under ``jax.jit`` (concrete inputs also for NaN and inf).
     """
-    mean, log_var = encode(params, x)
-    recon = decode(params, reparameterize(mean, log_var, eps))
+    image_size, latent_dim = _check_vae(params)
+    _check_input(x, "x", image_size, "(..., D), D the image's pixels")
+    _check_input(eps, "eps", latent_dim, "(..., latent_dim)")
+    if tuple(x.shape[:-1]) != tuple(eps.shape[:-1]):
+        raise ValueError(f"eps must have x's leading dims, one draw per image: x {tuple(x.shape)}, eps {tuple(eps.shape)}")
+    if not _validate._is_tracer(obs_sigma):
+        _validate.real(obs_sigma, "obs_sigma", low=0.0, low_open=True, what="pixel noise of the decoder")
+    return _elbo(params, x, eps, obs_sigma)
+
+
+def _elbo(params: VAEParams, x, eps, obs_sigma):
+    mean, log_var = jnp.split(_mlp_apply(params.encoder, x), 2, axis=-1)
+    recon = jax.nn.sigmoid(_mlp_apply(params.decoder, reparameterize(mean, log_var, eps)))
     return gaussian_log_likelihood(x, recon, obs_sigma) - gaussian_kl(mean, log_var)
 
 
@@ -103,18 +166,23 @@ def train_vae(frames, latent_dim: int, steps: int, seed: int, *, hidden: int = 1
     Raises:
       ValueError: frames not ``(N, H, W)`` uint8, or a non-positive size.
     """
+    if not _validate._is_array(frames):
+        raise ValueError(f"frames must be a non-empty (N, height, width) uint8 array from pixels.render, got "
+                         f"{_validate.show(frames)}")
     f = np.asarray(frames)
-    if f.ndim != 3 or f.dtype != np.uint8 or len(f) == 0:
+    if f.ndim != 3 or f.dtype != np.uint8 or len(f) == 0 or f.shape[1] * f.shape[2] == 0:
         raise ValueError(f"frames must be a non-empty (N, height, width) uint8 array from pixels.render, got {f.dtype} {f.shape}")
-    for name, value in (("latent_dim", latent_dim), ("steps", steps), ("hidden", hidden), ("batch_size", batch_size)):
-        if int(value) != value or not value >= 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if not obs_sigma > 0 or not learning_rate > 0:
-        raise ValueError(f"obs_sigma and learning_rate must be positive numbers, got {obs_sigma!r} and {learning_rate!r}")
+    image_size, latent_dim, hidden = _sizes(f.shape[1] * f.shape[2], latent_dim, hidden)
+    steps = _validate.count(steps, "steps", what="Adam steps")
+    batch_size = _validate.count(batch_size, "batch_size", what="frames per Adam step")
+    seed = _validate.seed(seed)
+    learning_rate = _validate.real(learning_rate, "learning_rate", low=0.0, low_open=True, what="Adam step size")
+    obs_sigma = _validate.real(obs_sigma, "obs_sigma", low=0.0, low_open=True, what="pixel noise of the decoder")
+    _price_training(steps, batch_size, hidden, image_size, latent_dim)
     data = jnp.asarray(frames_to_inputs(f))
     key = jax.random.key(seed)
     key, k_init = jax.random.split(key)
-    params = vae_init(k_init, data.shape[1], int(latent_dim), int(hidden))
+    params = vae_init(k_init, data.shape[1], latent_dim, hidden)
     optimizer = optax.adam(learning_rate)
     params, history = _train_vae_scan(params, optimizer.init(params), data, key, optimizer, int(steps), int(batch_size),
                                       float(obs_sigma))
@@ -126,7 +194,7 @@ def _train_vae_scan(params, opt_state, data, key, optimizer, steps, batch_size, 
     latent_dim = params.decoder[0][0].shape[0]
 
     def loss(p, x, eps):
-        return -jnp.mean(elbo(p, x, eps, obs_sigma))
+        return -jnp.mean(_elbo(p, x, eps, obs_sigma))
 
     def step(carry, k):
         p, s = carry
@@ -143,13 +211,29 @@ def _train_vae_scan(params, opt_state, data, key, optimizer, steps, batch_size, 
 
 def host_vae(params: VAEParams) -> VAEParams:
     """A numpy copy of the parameters, for :func:`encode_numpy` on the host (one env step at a time)."""
+    _check_vae(params)
     return host_params(params)
 
 
 def encode_numpy(params: VAEParams, x: np.ndarray) -> np.ndarray:
-    """The encoder's mean :math:`\\mu(x)` in numpy float32 (the frozen, deterministic encoding); ``x`` ``(..., D)``."""
-    out = mlp_apply_numpy(params.encoder, np.asarray(x, np.float32))
-    return out[..., : out.shape[-1] // 2]
+    """The encoder's mean :math:`\\mu(x)` in numpy float32 (the frozen, deterministic encoding); ``x`` ``(..., D)``.
+
+    Called once per environment step with pixel observations: it checks what comes out (finite, ``latent_dim``
+    wide), and only when that fails every argument, so the message names the one at fault.
+    """
+    try:
+        x32 = np.asarray(x, np.float32)
+        out = _mlp_apply_numpy(params.encoder, x32)
+        mean = out[..., : out.shape[-1] // 2]
+        ok = (isinstance(params, VAEParams) and mean.shape[-1] == params.decoder[0][0].shape[-2]
+              and np.isfinite(x32).all() and np.isfinite(mean).all())  # ReLU can hide an inf input: both are checked
+    except Exception:  # noqa: BLE001 - whatever it was, the full checks below name the argument
+        ok = False
+    if ok:
+        return mean
+    image_size, _ = _check_vae(params)
+    _check_input(x, "x", image_size, "(..., D), D the image's pixels", float32=True)
+    raise ValueError("encode_numpy's encoding is not finite although params and x are: are the parameters finite?")
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -170,14 +254,28 @@ def linear_probe(train_features, train_targets, test_features, test_targets) -> 
     Returns:
       ``(k,)``: 1 is a perfect linear read-out, 0 no better than the mean, negative worse.
     """
-    xs = [np.asarray(a, np.float64) for a in (train_features, train_targets, test_features, test_targets)]
-    for name, a in zip(("train_features", "train_targets", "test_features", "test_targets"), xs):
-        if a.ndim != 2:
-            raise ValueError(f"{name} must be 2-D (rows, columns), got shape {a.shape}")
+    names = ("train_features", "train_targets", "test_features", "test_targets")
+    xs = [_validate.array(a, name, ndim=2, shape_text="(rows, columns)")
+          for name, a in zip(names, (train_features, train_targets, test_features, test_targets))]
     f_tr, y_tr, f_te, y_te = xs
     if len(f_tr) != len(y_tr) or len(f_te) != len(y_te):
-        raise ValueError(f"features and targets need the same number of rows, got {len(f_tr)}/{len(y_tr)} and {len(f_te)}/{len(y_te)}")
-    design = np.column_stack([f_tr, np.ones(len(f_tr))])
-    W, *_ = np.linalg.lstsq(design, y_tr, rcond=None)
-    pred = np.column_stack([f_te, np.ones(len(f_te))]) @ W
-    return 1.0 - np.sum((y_te - pred) ** 2, axis=0) / np.sum((y_te - y_te.mean(axis=0)) ** 2, axis=0)
+        raise ValueError(f"features and targets need the same number of rows, got train_features/train_targets "
+                         f"{len(f_tr)}/{len(y_tr)} and test_features/test_targets {len(f_te)}/{len(y_te)}")
+    if f_tr.shape[1] != f_te.shape[1] or y_tr.shape[1] != y_te.shape[1]:
+        raise ValueError(f"train and test need the same columns, got train_features {f_tr.shape} and test_features "
+                         f"{f_te.shape}, train_targets {y_tr.shape} and test_targets {y_te.shape}")
+    if len(f_tr) == 0 or len(y_te) < 2 or not np.all(np.ptp(y_te, axis=0) > 0):
+        raise ValueError("train_features needs at least one row, and test_targets at least two rows in which every column "
+                         "varies (R^2 divides by the test targets' variance)")
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            design = np.column_stack([f_tr, np.ones(len(f_tr))])
+            W, *_ = np.linalg.lstsq(design, y_tr, rcond=None)
+            pred = np.column_stack([f_te, np.ones(len(f_te))]) @ W
+            r2 = 1.0 - np.sum((y_te - pred) ** 2, axis=0) / np.sum((y_te - y_te.mean(axis=0)) ** 2, axis=0)
+    except np.linalg.LinAlgError:  # the least squares did not converge: overflow in the design
+        r2 = np.full(y_te.shape[1], np.nan)
+    if not np.isfinite(r2).all():
+        raise ValueError("the probe overflows float64: train_features, train_targets, test_features or test_targets "
+                         "too large; rescale them")
+    return r2

@@ -9,7 +9,11 @@ returns text; the counting helpers return the numbers the text rests on.
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
+
+from dpgcore import _validate
 
 __all__ = [
     "count_phrase",
@@ -27,14 +31,47 @@ __all__ = [
 ]
 
 
-def _check_records(records) -> list:
+def _check_records(records, name: str = "records") -> list:
+    """A non-empty list of training records (dicts with ``steps`` and ``eval_returns`` of one length, finite returns)."""
+    if not isinstance(records, (list, tuple)):
+        raise ValueError(f"{name} must be a list of training records (the dicts rl.train returns in record), got "
+                         f"{_validate.show(records)}")
     records = list(records)
     if not records:
-        raise ValueError("records must hold at least one run, got none; did the training cell run?")
-    for r in records:
-        if not r.get("eval_returns"):
-            raise ValueError(f"every record needs a non-empty eval_returns, got {sorted(r)}")
+        raise ValueError(f"{name} must hold at least one run, got none; did the training cell run?")
+    for i, r in enumerate(records):
+        _check_record(r, f"{name}[{i}]" if name else "record")
     return records
+
+
+def _check_record(r, name: str) -> dict:
+    if not isinstance(r, dict):
+        raise ValueError(f"{name} must be a training record (a dict from rl.train), got {_validate.show(r)}")
+    if not r.get("eval_returns"):
+        raise ValueError(f"every record needs a non-empty eval_returns; {name} has keys {sorted(map(str, r))}")
+    returns = r["eval_returns"]
+    if not isinstance(returns, (list, tuple, np.ndarray)) or not all(
+            isinstance(x, numbers.Real) and np.isfinite(x) for x in returns):
+        raise ValueError(f"{name}['eval_returns'] must be a list of finite returns, got {_validate.show(returns)}")
+    steps = r.get("steps")
+    if not isinstance(steps, (list, tuple, np.ndarray)) or len(steps) != len(returns):
+        raise ValueError(f"{name} needs steps, one per evaluation ({len(returns)}), got {_validate.show(steps)}")
+    return r
+
+
+def _check_runs(runs, name: str = "runs") -> dict:
+    """A non-empty dict from a variant's name to its records."""
+    if not isinstance(runs, dict):
+        raise ValueError(f"{name} must be a dict from a variant's name to its list of records, got {_validate.show(runs)}")
+    if not runs:
+        raise ValueError(f"{name} must name at least one variant, got an empty dict")
+    for key, records in runs.items():
+        _check_records(records, f"{name}[{key!r}]")
+    return runs
+
+
+def _threshold(threshold) -> float:
+    return _validate.real(threshold, "threshold", what="return")
 
 
 def count_phrase(k: int, n: int, noun: str = "seed") -> str:
@@ -42,6 +79,9 @@ def count_phrase(k: int, n: int, noun: str = "seed") -> str:
 
     Words that stay true of (k, n): "all" and "none" only when k is n or 0.
     """
+    k = _validate.count(k, "k", minimum=0)
+    n = _validate.count(n, "n")
+    _validate.string(noun, "noun", empty=False, what="what is counted, in the singular")
     if not 0 <= k <= n or n < 1:
         raise ValueError(f"need 0 <= k <= n and n >= 1, got k = {k}, n = {n}")
     plural = noun + "s"
@@ -62,23 +102,28 @@ def _count_verb(k: int, n: int, verb: str) -> str:
 
 def first_steps_at(records, threshold: float) -> list:
     """Per seed, the first evaluation step whose mean return is at least ``threshold`` (None if none is)."""
+    threshold = _threshold(threshold)
     return [next((s for s, ret in zip(r["steps"], r["eval_returns"]) if ret >= threshold), None) for r in _check_records(records)]
 
 
 def seeds_reaching(records, threshold: float) -> tuple[int, int]:
     """``(k, n)``: k of the n seeds reach ``threshold`` at some evaluation."""
+    threshold = _threshold(threshold)
     firsts = first_steps_at(records, threshold)
     return sum(s is not None for s in firsts), len(firsts)
 
 
 def seeds_ending_at(records, threshold: float) -> tuple[int, int]:
     """``(k, n)``: k of the n seeds are at ``threshold`` or above at the last evaluation."""
+    threshold = _threshold(threshold)
     records = _check_records(records)
     return sum(r["eval_returns"][-1] >= threshold for r in records), len(records)
 
 
 def reach_claim(name: str, records, threshold: float) -> str:
     """One sentence: how many seeds reach the threshold at some evaluation, when, and how many end at or above it."""
+    _validate.string(name, "name", what="the variant's name")
+    threshold = _threshold(threshold)
     records = _check_records(records)
     k, n = seeds_reaching(records, threshold)
     end, _ = seeds_ending_at(records, threshold)
@@ -92,14 +137,16 @@ def reach_claim(name: str, records, threshold: float) -> str:
 
 def reach_title(runs: dict, threshold: float) -> str:
     """A short plot title: ``"seeds reaching 1000: DDPG: 3/3, without targets: 2/3"``."""
+    threshold = _threshold(threshold)
+    runs = _check_runs(runs)
     parts = [f"{name}: {seeds_reaching(records, threshold)[0]}/{len(records)}" for name, records in runs.items()]
     return f"seeds reaching {threshold:g}: " + ", ".join(parts)
 
 
 def ranking_claim(runs: dict, threshold: float) -> str:
     """Which variants end the most seeds at the threshold, in words that say when the runs do not separate them."""
-    if not runs:
-        raise ValueError("runs must name at least one variant")
+    threshold = _threshold(threshold)
+    runs = _check_runs(runs)
     ended = {name: seeds_ending_at(records, threshold) for name, records in runs.items()}
     mean_final = {name: float(np.mean([r["eval_returns"][-1] for r in records])) for name, records in runs.items()}
     order = sorted(runs, key=lambda name: (-ended[name][0] / ended[name][1], -mean_final[name]))
@@ -131,6 +178,7 @@ def _gaps(records) -> list[np.ndarray]:
 
 def value_gap_claim(name: str, records) -> str:
     """Whether the critic ends above or below the Monte Carlo value, seed by seed."""
+    _validate.string(name, "name", what="the variant's name")
     gaps = [g[-1] for g in _gaps(records)]
     n, above = len(gaps), sum(g > 0 for g in gaps)
     listed = ", ".join(f"{g:+.1f}" for g in gaps)
@@ -147,6 +195,9 @@ def failure_claim(name: str, records, threshold: float, tolerance: float = 0.25)
     counts the seeds that reached the threshold with a critic as far off: when they exist, the error does not
     by itself tell a failure from a success.
     """
+    _validate.string(name, "name", what="the variant's name")
+    threshold = _threshold(threshold)
+    tolerance = _validate.real(tolerance, "tolerance", low=0.0, what="relative error")
     records = _check_records(records)
     gaps = _gaps(records)
 
@@ -175,6 +226,10 @@ def failure_claim(name: str, records, threshold: float, tolerance: float = 0.25)
 
 def same_returns_claim(name_a: str, record_a: dict, name_b: str, record_b: dict) -> str:
     """Whether two runs (same seed, same configs) produced the same learning curve, and by how much they differ if not."""
+    for label, value in (("name_a", name_a), ("name_b", name_b)):
+        _validate.string(value, label, what="the run's name")
+    _check_record(record_a, "record_a")
+    _check_record(record_b, "record_b")
     a, b = np.asarray(record_a["eval_returns"], float), np.asarray(record_b["eval_returns"], float)
     if a.shape != b.shape:
         return f"{name_a} and {name_b} evaluated at different steps ({len(a)} and {len(b)} evaluations): not comparable."
@@ -198,6 +253,8 @@ def overestimate_claim(runs: dict, baseline: str) -> str:
 
     Seeds are paired by position (the same seed trains every variant); the gap of a run is :func:`late_value_gaps`.
     """
+    runs = _check_runs(runs)
+    _validate.string(baseline, "baseline", what="the name of the variant the others are compared with")
     if baseline not in runs or len(runs) < 2:
         raise ValueError(f"runs must hold the baseline {baseline!r} and at least one other variant, got {sorted(runs)}")
     gaps = {name: late_value_gaps(records) for name, records in runs.items()}

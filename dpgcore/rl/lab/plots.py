@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from dpgcore import _validate
+from dpgcore.rl.lab.claims import _check_records, _check_runs
+
 __all__ = ["curve_band", "plot_learning_curves", "plot_value_error", "SEED_STYLES"]
 
 SEED_STYLES = ("-", "--", ":", "-.", (0, (5, 1, 1, 1)), (0, (1, 3)), (0, (7, 2)), (0, (3, 1, 1, 1, 1, 1)))
@@ -18,12 +21,36 @@ SEED_STYLES = ("-", "--", ":", "-.", (0, (5, 1, 1, 1)), (0, (1, 3)), (0, (7, 2))
 
 def curve_band(records: list[dict], key: str = "eval_returns"):
     """``(steps, mean, low, high)`` over seeds (min and max as the band); the runs must share their steps."""
+    records = _check_records(records)
+    _check_key(records, key)
     steps = np.asarray(records[0]["steps"])
     for r in records:
         if list(r["steps"]) != list(steps):
             raise ValueError("all records must share their evaluation steps to be averaged; use the same TrainConfig")
     values = np.array([r[key] for r in records], dtype=np.float64)
     return steps, values.mean(0), values.min(0), values.max(0)
+
+
+def _check_key(records: list, key) -> None:
+    """``key`` names a list of finite numbers, one per evaluation, in every record."""
+    _validate.string(key, "key", empty=False, what="a record's field, such as 'eval_returns'")
+    for i, r in enumerate(records):
+        values = r.get(key)
+        try:
+            ok = values is not None and np.shape(values) == (len(r["steps"]),) and np.isfinite(np.asarray(values, float)).all()
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ValueError(f"key {key!r} must name a field of finite numbers, one per evaluation, in every record; "
+                             f"records[{i}] has {_validate.show(values)}")
+
+
+def _check_plot(ax, runs, legend) -> dict:
+    if not (hasattr(ax, "plot") and hasattr(ax, "set_xlabel")):
+        raise ValueError(f"ax must be a matplotlib Axes (fig, ax = plt.subplots()), got {_validate.show(ax)}")
+    if legend is not None:
+        _validate.choice(legend, "legend", ("right", "below"))
+    return _check_runs(runs)
 
 
 def _legend(ax, handles, where: str | None):
@@ -82,6 +109,10 @@ def plot_learning_curves(ax, runs: dict, key: str = "eval_returns", ylabel: str 
     Args:
       legend: ``"right"`` (outside the axes, to the right), ``"below"`` (outside, underneath) or None.
     """
+    runs = _check_plot(ax, runs, legend)
+    for records in runs.values():
+        _check_key(records, key)
+    _validate.string(ylabel, "ylabel", what="the y axis' label")
     _per_seed(ax, runs, lambda r: r[key], legend, "mean")
     ax.set_ylabel(ylabel)
     return ax
@@ -92,6 +123,7 @@ def plot_value_error(ax, runs: dict, legend: str | None = "right"):
 
     Needs records trained with ``TrainConfig(value_states > 0)`` (``q_estimates`` and ``mc_returns``).
     """
+    runs = _check_plot(ax, runs, legend)
     for records in runs.values():
         for r in records:
             if "q_estimates" not in r or "mc_returns" not in r:
