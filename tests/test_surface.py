@@ -79,6 +79,7 @@ DELIBERATE = {
                                                       "is allocated or computed that grows with it",
     "dpgcore.course.submission.check_timeout:timeout:huge": "a timeout is a limit, not work: 10^12 s allows a slow cell",
     "dpgcore.course.reports.format_table:width:huge": "messages are cut at width; a wide one cuts none",
+    "dpgcore.course.syllabus.read_syllabus:path:missing": "a missing syllabus is an empty one: a site builds without it",
     "dpgcore.lqr.descent.optimal_gain:max_iter:huge": "a limit, not work: the iteration stops at the first stabilising gain",
     "dpgcore.noise.OrnsteinUhlenbeck.moments_after:k:huge": "a closed form in a^k: its cost does not grow with k",
     "dpgcore.constraints.project_box:high:inf-entry": "an infinite upper bound is a half-open box: the clip is exact",
@@ -92,7 +93,6 @@ DELIBERATE = {
 # fix; the exemption covers the parameter, whose failing labels move with those modules' edits.
 PENDING: dict[str, str] = {
 # BEGIN PENDING
-    'dpgcore.course.syllabus.read_syllabus:path': 'empty int missing none',
 # END PENDING
 }
 

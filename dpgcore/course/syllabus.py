@@ -6,8 +6,9 @@ prerequisites and time, in the order the syllabus gives them.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import NamedTuple
+
+from dpgcore import _validate
 
 __all__ = ["SyllabusRow", "read_syllabus"]
 
@@ -53,9 +54,9 @@ def read_syllabus(path) -> tuple[str, list[SyllabusRow]]:
     The table is the first one whose header has a ``notebook`` column; the
     other columns are found by their header words (``able`` for the goals,
     ``exercise``, ``prereq``, ``time``), so columns may be reordered. A
-    missing syllabus gives ``("", [])``.
+    missing syllabus gives ``("", [])`` (a site may be built without one); a value that is no path is refused.
     """
-    path = Path(path)
+    path = _validate.path(path, "path")
     if not path.is_file():
         return "", []
     lines = path.read_text(encoding="utf-8").splitlines()
