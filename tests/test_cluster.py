@@ -77,10 +77,9 @@ def scheduler(tmp_path_factory):
 @pytest.fixture(scope="module")
 def submissions(tmp_path_factory):
     root = tmp_path_factory.mktemp("class")
+    # one submission per kind of row the scheduler must carry as local grading does (passed, library, tampered,
+    # unreadable); a partly solved notebook is graded in tests/test_grading.py
     _write(root, "solved", _master())
-    partial = _master()
-    _cell(partial, "def central_difference").source = SOLUTION_01 + "    return x\n"
-    _write(root, "partial", partial)
     library = _master()
     _cell(library, "def central_difference").source = SOLUTION_01 + "    return gradcheck.numerical_grad(f, x)\n"
     _write(root, "library_call", library)
@@ -103,7 +102,6 @@ def test_grading_through_the_scheduler_gives_the_same_rows_as_local_grading(sche
 
     local = grading.grade(submissions, MASTERS, jobs=2, timeout=TIMEOUT)
     statuses = {(r.submission, r.exercise): r.status for r in local}
-    assert statuses[("partial", "0.1")] == "failed" and statuses[("partial", "0.2")] == "passed"
     assert statuses[("library_call", "0.1")] == "library" and statuses[("tampered", "0.1")] == "tampered"
     reports.write_csv(local, tmp_path / "local.csv")
     code = cli.main(["grade", str(submissions), "--scheduler", scheduler, "--timeout", str(TIMEOUT),
@@ -115,7 +113,7 @@ def test_grading_through_the_scheduler_gives_the_same_rows_as_local_grading(sche
     assert all(float(r["seconds"]) > 0 for r in _csv_rows(tmp_path / "grades.csv", True) if r["status"] != "unreadable")
     book = (tmp_path / "gradebook.csv").read_text().splitlines()
     assert book[0] == "student,Exercise 0.1,Exercise 0.2,Exercise 0.3,total" and "solved,1,1,1,3" in book
-    assert len(list((tmp_path / "feedback").glob("*.md"))) == 5
+    assert len(list((tmp_path / "feedback").glob("*.md"))) == 4
 
 
 def test_no_scheduler_at_the_address_is_one_line(tmp_path):
