@@ -140,7 +140,7 @@ def quadratic_softmax_mdp(base, target, curvature, W, z, mu0, gamma: float) -> F
       base: ``b``, ``(n,)``. target: ``c``, ``(n, m)``. curvature: ``h`` (positive), ``(n, m)``.
       W: ``(n, n, m)``. z: ``(n, n)``. mu0: initial distribution ``(n,)``. gamma: discount in [0, 1).
 
-    The grader rebuilds a notebook's MDP from these arrays to replay a check outside the kernel
+    The grader rebuilds a notebook's MDP from these arrays to run a check outside the kernel
     (:mod:`dpgcore.checks._replay`); the same arrays give the same MDP.
     """
     target = _validate.array(target, "target", ndim=2, shape_text="(n_states, action_dim)")
