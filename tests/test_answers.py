@@ -26,6 +26,8 @@ import pytest
 from dpgcore import lqr, tabular
 from dpgcore.checks import _replay as answers
 from dpgcore.checks import gradcheck as gradcheck_checks
+from dpgcore.rl import agent as agent_lib
+from dpgcore.rl import networks
 
 
 def _round_trip(value, code=False):
@@ -334,6 +336,49 @@ def test_a_check_that_traces_the_function_sees_what_a_numpy_function_gives():
     with _server({"t": traced}) as run:
         answers.answer_grader(run["path"], "t", {"fn": lambda g: 0.0}, {}, [])
     assert run["verdicts"]["t"] == ["passed", ""]
+
+
+def _reparameterized(mean, log_var, eps):  # Exercise 13.2's solution
+    return mean + jnp.exp(0.5 * log_var) * eps
+
+
+def _actor_loss_detached(actor, critic, obs, action_scale, action_offset):  # 6.2: the right value, no gradient
+    actions = jax.lax.stop_gradient(networks.actor_apply(actor, obs, action_scale, action_offset))
+    return -jnp.mean(networks.critic_apply(critic, obs, actions)[0])
+
+
+def _served(label, check):
+    return {"source": f"checks.{check}(fn)", "library": {"checks": ["dpgcore.checks", None]}, "student": ["fn"]}
+
+
+def test_a_check_that_differentiates_the_function_runs_its_probe_in_the_kernel():
+    # 6.2 and 13.2 take jax.grad of the student's function: the server asks the kernel to run the named probe
+    checks = {"6.2": _served("6.2", "actor_loss"), "6.2 detached": _served("6.2", "actor_loss"),
+              "13.2": _served("13.2", "reparameterized_sample"), "13.2 numpy": _served("13.2", "reparameterized_sample")}
+    numpy_inside = lambda m, lv, e: np.asarray(m) + np.exp(0.5 * np.asarray(lv)) * np.asarray(e)  # noqa: E731
+    # the checks' own seeds: at some (seed=5) 6.2 fails even the library's loss, a float32 gradient at 1.4e-4 > 1e-4
+    with _server(checks) as run:
+        _ask(run, "6.2", agent_lib.actor_loss)
+        _ask(run, "6.2 detached", _actor_loss_detached)
+        _ask(run, "13.2", _reparameterized)
+        _ask(run, "13.2 numpy", numpy_inside)
+    verdicts = run["verdicts"]
+    assert verdicts["6.2"] == ["passed", ""] and verdicts["13.2"] == ["passed", ""], str(verdicts)
+    assert verdicts["6.2 detached"][0] == "failed" and "zero gradient" in verdicts["6.2 detached"][1]
+    status, message = verdicts["13.2 numpy"]
+    assert status == "failed" and message.startswith("Exercise 13.2 (gradient): jax.grad failed on your function"), message
+
+
+@pytest.mark.parametrize("probe", ["no_such_probe", "dpgcore.checks._probes.actor_loss_gradient", "os.system", "run",
+                                   "__class__", 3])
+def test_a_request_for_a_probe_not_in_the_probes_module_is_refused_by_the_kernel(probe):
+    calls = []
+    source = f"fn.__dpg_probe__({probe!r}, 'echo refused')"  # the grader's check, naming a probe it should not
+    with _server({"t": {"source": source, "library": {}, "student": ["fn"]}}) as run:
+        answers.answer_grader(run["path"], "t", {"fn": lambda *args: calls.append(args)}, {}, [])
+    status, message = run["verdicts"]["t"]
+    assert status == "failed" and message.startswith("Exercise t not graded:") and "no probe" in message, message
+    assert calls == []  # the student's function never ran
 
 
 def test_the_server_process_serves_until_its_stdin_closes():

@@ -109,7 +109,6 @@ NOT_WALKED = {
     "dpgcore.course.execution.*:*": "the grader's per-notebook steps, called by grade() and the Dask task with what grade() checked",
     "dpgcore.course.scan.*:*": "writes the guard and check cells of a graded notebook from what grade() checked",
     "dpgcore.course.sandbox.*:*": "the bubblewrap command line of one graded notebook, built by the grader itself",
-    "dpgcore.course.throughput.*:*": "a benchmark that grades real masters for minutes: any accepted value would run it",
     "dpgcore.course.tripwire.wrap:*": "grader internals run inside a graded kernel; wrap() receives the grader's own values",
     "dpgcore.course.integrity.*:*": "runs inside a graded kernel, from the guard cell the grader writes",
     "dpgcore.course.attribution.*:*": "runs inside a graded kernel, fed by the integrity guard",

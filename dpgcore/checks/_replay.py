@@ -23,11 +23,14 @@ most :data:`MESSAGE_BYTES`; anything else (malformed, too long, a closed connect
 check runs) leaves that exercise "not graded", never an error in the grader. A label is decided once: a second
 request for it fails it.
 
-An exercise whose check traces the student's function (``jax.grad`` or ``jax.jit`` over it) or hands it to a
-training loop cannot be served from across a socket; its master check cell says ``"verdict": "kernel"`` in its
+A check that traces the student's function (``jax.grad`` over it) runs that step as a probe
+(:mod:`dpgcore.checks._probes`): its request ``{"call": name, "probe": probe, "args", "kwargs"}`` names the
+probe, and the kernel runs only a probe it finds by that plain name in ``_probes.PROBES``, with the student's
+function, and sends back what it returned; any other name leaves the exercise "not graded". A check that
+hands the function to a training loop cannot be served; its master check cell says ``"verdict": "kernel"`` in its
 metadata, and the in-kernel guard (:mod:`dpgcore.course.integrity`) decides it. Which exercises those are is the
-grader's (the master's) to say, never the kernel's. A served check that traces the function only on the side
-(9.1 looks for a gradient flowing back through the target) gets the ``TypeError`` a numpy function would give.
+grader's (the master's) to say, never the kernel's. A served check that traces the function outside a probe
+gets the ``TypeError`` a numpy function would give.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ import sys
 import numpy as np
 
 from dpgcore.checks._plain import Traced, Unreplayable, _named, decode, encode
+from dpgcore.checks._probes import PROBES
 
 __all__ = ["MESSAGE_BYTES", "ChannelError", "NotGraded", "Unreplayable", "encode", "decode", "send", "receive",
            "answer_grader", "serve_check", "serve"]
@@ -191,7 +195,13 @@ def answer_grader(path: str, label: str, functions: dict, values: dict, problems
             if request.get("done") is True or not isinstance(request.get("call"), str):
                 return
             fn = functions.get(request["call"])
-            reply = _reply(fn, request) if fn is not None else {"unsendable": f"no function `{request['call']}`"}
+            if fn is not None and "probe" in request:  # only a probe of dpgcore.checks._probes, by its plain name
+                probe = PROBES.get(request["probe"]) if type(request["probe"]) is str else None
+                fn = None if probe is None else (lambda *a, _p=probe, _f=fn, **k: _p(_f, *a, **k))
+                missing = f"no probe `{str(request['probe'])[:100]}` in dpgcore.checks._probes"
+            else:
+                missing = f"no function `{request['call']}`"
+            reply = _reply(fn, request) if fn is not None else {"unsendable": missing}
             try:
                 send(conn, reply)
             except ChannelError as err:
@@ -228,29 +238,33 @@ def _exception(kind, message, line) -> Exception:
 
 
 def _proxy(name: str, conn: socket.socket, stop):
-    """The student's function as the grader's check sees it: each call asks the kernel across the channel."""
+    """The student's function as the grader's check sees it: each call asks the kernel across the channel, and
+    so does each probe of it (``__dpg_probe__(probe, *args, **kwargs)``, :func:`dpgcore.checks._probes.run`)."""
 
-    def student(*args, **kwargs):
+    def ask(probe, args, kwargs):
+        what = f"`{name}`" if probe is None else f"the probe `{probe}` of `{name}`"
         try:
             request = {"call": name, "args": [encode(a, code=True) for a in args],
                        "kwargs": {k: encode(v, code=True) for k, v in kwargs.items()}}
         except Traced:  # the check differentiates or jits through the function: what a numpy function would give
             raise TypeError(f"jax cannot trace `{name}` across the grader's channel (a check whose verdict rests on "
-                            "tracing the student's function is marked \"kernel\" in its master)") from None
+                            "tracing the student's function runs that part as a probe, dpgcore.checks._probes)") from None
         except Unreplayable as err:
-            raise NotGraded(f"the check calls `{name}` with {err}, which cannot travel to the notebook") from None
+            raise NotGraded(f"the check calls {what} with {err}, which cannot travel to the notebook") from None
+        if probe is not None:
+            request["probe"] = probe
         try:
             send(conn, request)
             reply = receive(conn, stop)
         except ChannelError as err:
-            raise NotGraded(f"{err}, while its check waited for `{name}`") from None
+            raise NotGraded(f"{err}, while its check waited for {what}") from None
         if isinstance(reply.get("raised"), list) and len(reply["raised"]) == 3:
             raise _exception(*reply["raised"])
         if "unsendable" in reply:
-            raise NotGraded(f"`{name}`: {str(reply['unsendable'])[:300]}, which the grader cannot check outside the "
+            raise NotGraded(f"{what}: {str(reply['unsendable'])[:300]}, which the grader cannot check outside the "
                             "notebook; return arrays, numbers or the library's named tuples")
         if "answer" not in reply:
-            raise NotGraded(f"the notebook's reply to a call of `{name}` is not an answer")
+            raise NotGraded(f"the notebook's reply to a call of {what} is not an answer")
         try:
             answer = decode(reply["answer"])
             mutated = reply.get("mutated") or []
@@ -260,11 +274,15 @@ def _proxy(name: str, conn: socket.socket, stop):
                 if type(index) is int and 0 <= index < len(leaves) and np.shape(new) == leaves[index].shape:
                     np.copyto(leaves[index], new, casting="unsafe")
         except Exception as err:
-            raise NotGraded(f"the answer of `{name}` cannot be read ({type(err).__name__})") from None
+            raise NotGraded(f"the answer of {what} cannot be read ({type(err).__name__})") from None
         return answer
+
+    def student(*args, **kwargs):
+        return ask(None, args, kwargs)
 
     student.__name__ = student.__qualname__ = name
     student.__dpg_proxy__ = True
+    student.__dpg_probe__ = lambda probe, *args, **kwargs: ask(str(probe), args, kwargs)
     return student
 
 

@@ -5,11 +5,10 @@ sample and the variance of the score-function estimator with the baseline f(mu) 
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import pixels
+from dpgcore.checks import _probes
 from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, fail, passed, scalar_or_none
 
 __all__ = ["gaussian_kl", "reparameterized_sample", "baselined_score_variance"]
@@ -98,7 +97,7 @@ def reparameterized_sample(student_fn, seed: int = 132) -> None:
         worst = max(worst, compare(label, f"sample for inputs of shape {shape}", yours, expected, FLOAT64, hint))
     mean, log_var, eps = rng.normal(size=4), rng.normal(size=4), rng.normal(size=4)
     try:
-        g_mean, g_log_var = jax.grad(lambda m, lv: jnp.sum(student_fn(m, lv, eps)), argnums=(0, 1))(jnp.asarray(mean), jnp.asarray(log_var))
+        g_mean, g_log_var = _probes.run(student_fn, _probes.reparameterized_gradient, mean, log_var, eps)
     except Exception as err:  # numpy inside: jax cannot trace it
         fail(label, f"(gradient): jax.grad failed on your function ({type(err).__name__}). The point of the reparameterisation "
                     "is that z is differentiable in mean and log_var: use jax.numpy (jnp.exp), not numpy.")

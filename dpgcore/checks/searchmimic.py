@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dpgcore import constraints, searchmimic
+from dpgcore.checks import _probes
 from dpgcore.checks._base import (
     as_array,
     call_on_copies,
@@ -92,7 +93,7 @@ def search_target(student_fn, seed: int = 91) -> None:
         worst = max(worst, compare(label, f"search target {where}", yours, expected, EXACT, hint, describe=_rows))
         grads = None
         try:
-            grads = jax.grad(lambda p: jnp.sum(jnp.asarray(student_fn(lambda o: actor_fn(p, o), q_fn, obs, eta, project))))(actor)
+            grads = _probes.run(student_fn, _probes.search_target_gradient, actor_fn, actor, q_fn, obs, eta, project)
         except Exception:  # numpy inside: nothing flows back, which is what a fixed target needs
             pass
         if grads is not None and any(np.any(np.asarray(g) != 0) for g in jax.tree_util.tree_leaves(grads)):
@@ -140,7 +141,7 @@ def mimic_loss(student_fn, seed: int = 92) -> None:
                           "the batch.")
         worst = max(worst, compare(label, f"mimic loss, batch {batch}, action_dim {action_dim}", value, expected, EXACT, hint))
         try:
-            grads = jax.grad(lambda p: jnp.asarray(student_fn(lambda o: actor_fn(p, o), obs, targets)))(actor)
+            grads = _probes.run(student_fn, _probes.mimic_loss_gradient, actor_fn, actor, obs, targets)
         except Exception as err:
             fail(label, f"(mimic loss gradient): jax.grad failed on your loss ({type(err).__name__}: {err}). Write it with jax.numpy "
                         "so jax can differentiate it.")

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dpgcore.checks import _probes
 from dpgcore.checks._base import call_on_copies, compare, diagnose, exercise_check, fail, passed
 from dpgcore.rl import agent as agent_lib
 from dpgcore.rl import networks
@@ -123,7 +124,7 @@ def actor_loss(student_fn, seed: int = 32) -> None:
         worst = max(worst, compare(label, f"actor loss value ({n_critics} critic{'s' * (n_critics > 1)})", value, expected, FLOAT32,
                                    hint))
         try:
-            grads = jax.grad(lambda p: student_fn(p, *args[1:]))(state.actor)
+            grads = _probes.run(student_fn, _probes.actor_loss_gradient, *args)
         except Exception as err:  # not differentiable: numpy inside?
             fail(label, f"(actor loss gradient): jax.grad failed on your function ({type(err).__name__}). "
                         "Use jax.numpy and the dpgcore.rl.networks functions, not numpy, so jax can differentiate it.")
@@ -132,8 +133,10 @@ def actor_loss(student_fn, seed: int = 32) -> None:
             fail(label, "(actor loss gradient): your loss has the right value but zero gradient in the actor's parameters: "
                         "did you stop the gradient (jax.lax.stop_gradient) or convert the actions to numpy? The DPG flows "
                         "through the action into the critic.")
+        # float32 jax.grad of the loss against the float32 VJP chain: rounding alone reaches 2.4e-4 relative (10 of
+        # seeds 0-39 exceed 1e-4, the library's own loss included); a loss whose gradient is wrong is off by O(1)
         for i, (g, c) in enumerate(zip(leaves_g, leaves_c)):
-            worst = max(worst, compare(label, f"actor gradient, leaf {i} (layer {i // 2}, {'W' if i % 2 == 0 else 'b'})", g, c, FLOAT32,
+            worst = max(worst, compare(label, f"actor gradient, leaf {i} (layer {i // 2}, {'W' if i % 2 == 0 else 'b'})", g, c, 1e-3,
                                        "The value is right but not its gradient: does your loss depend on the actor only "
                                        "through mu(s)?"))
     passed(label, worst)
